@@ -1,0 +1,37 @@
+# Every target creates the virtual environment if it is missing, installs the project, then runs.
+# VENV can point outside the clone (CI reuses one): `make test VENV=/path/to/venv`.
+VENV ?= .venv
+PYTHON_BOOTSTRAP ?= python3.11
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.csar_torchrl-installed
+
+.PHONY: venv install test demo lint bench clean
+
+venv: $(STAMP)
+
+# torch/torchvision are pinned explicitly first: an unpinned torch may pull another build.
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON_BOOTSTRAP) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet torch==2.14.1 torchvision==0.29.1
+	$(PY) -m pip install --quiet -e ".[dev]"
+	@touch $(STAMP)
+
+install: $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q tests
+
+demo: $(STAMP)
+	$(PY) recipes/csar.py
+
+lint: $(STAMP)
+	$(PY) -m ruff check csar_torchrl tests recipes benchmarks
+
+bench: $(STAMP)
+	$(PY) benchmarks/bench_env.py
+	$(PY) benchmarks/bench_consensus.py
+	$(PY) benchmarks/bench_learning.py
+
+clean:
+	rm -rf $(VENV) outputs
