@@ -1,0 +1,73 @@
+"""The paper's three CSAR experiments on the simulated-hardware real robot, >= 3 seeds each.
+
+    python benchmarks/run_paper_experiments.py                  # all three, seeds 0 1 2
+    python benchmarks/run_paper_experiments.py --only num_sim --seeds 0 1 2 3
+    python benchmarks/run_paper_experiments.py --preset smoke --out /tmp/x   # quick check
+
+1. sim-and-real (CSAR, 3 sim + 1 real) vs sim-to-real (real alone), both from the model
+   pre-trained to 0.5 (paper Fig. 4);
+2. 1 / 2 / 3 sim agents + 1 real (paper Fig. 5: ~260 / 240 / 140 steps to 80 %);
+3. pre-training to 0.3 / 0.5 / 0.7 / 0.9 before CSAR with 3 sim (paper Fig. 6: 0.5 best).
+
+Runs shared between experiments (3 sim + 1 real at 0.5) are run once (``--runs``); one sim-only
+pre-training is cached and reused by all. Every study can be interrupted and restarted: finished
+runs are skipped, interrupted ones resumed. Writes benchmarks/results/csar_{sim_to_real,num_sim,
+pretrain}.{json,csv,png} and prints the tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+
+from csar_torchrl.training.studies import format_study, run_study
+
+REPO = Path(__file__).resolve().parents[1]
+CSAR_CONFIG = REPO / "recipes" / "config" / "csar"
+
+
+def _variant(strategy="sim_and_real", num_sim=3, level=0.5):
+    return [f"strategy={strategy}", f"num_sim={num_sim}", f"pretrain.level={level}"]
+
+
+EXPERIMENTS = {
+    "sim_to_real": ("csar_sim_to_real", "Sim-and-real (CSAR) vs sim-to-real", {
+        "sim-and-real (3 sim + 1 real)": _variant(),
+        "sim-to-real (real alone)": _variant("sim_to_real"),
+    }),
+    "num_sim": ("csar_num_sim", "CSAR: number of sim agents", {
+        f"{n} sim + 1 real": _variant(num_sim=n) for n in (1, 2, 3)
+    }),
+    "pretrain": ("csar_pretrain", "CSAR (3 sim + 1 real): sim pre-training level", {
+        f"pre-trained to {lv}": _variant(level=lv) for lv in (0.3, 0.5, 0.7, 0.9)
+    }),
+}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--only", nargs="*", choices=list(EXPERIMENTS), default=list(EXPERIMENTS))
+    p.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
+    p.add_argument("--preset", default="default", help="csar preset (default | smoke)")
+    p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
+    p.add_argument("--runs", default=str(REPO / "runs" / "paper"), help="run folders")
+    p.add_argument("overrides", nargs="*", help="csar config overrides, e.g. total_steps=200")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    for key in args.only:
+        name, title, variants = EXPERIMENTS[key]
+        overrides = [f"pretrain.cache_dir={Path(args.runs) / 'pretrained'}", "progress=false",
+                     *args.overrides]
+        results = run_study(name, variants, config_dir=CSAR_CONFIG, seeds=args.seeds,
+                            out_dir=args.out, preset=args.preset, overrides=overrides,
+                            title=title, runs_dir=args.runs)
+        print(f"\n== {title} ({len(args.seeds)} seeds) -> {Path(args.out) / name}.json")
+        print(format_study(results), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,405 @@
+"""Consensus across processes or machines with ``torch.distributed``: one agent per rank.
+
+Each rank holds one agent. A mix all-gathers every rank's flat parameter buffer (one
+``all_gather`` per dtype/device) and applies the rank's own row of ``W = I - L``::
+
+    psi_r <- sum_k (W ** steps)_rk psi_k
+
+with the same :class:`~csar_torchrl.consensus.Topology`, the same buffer rules (floating-point
+parameters and, with ``include_buffers``, floating-point buffers; integer buffers never) and the
+same CTA / ATC orders (through :class:`~csar_torchrl.consensus.ConsensusHook`) as the
+single-process :class:`~csar_torchrl.consensus.ConsensusMixer`, and the same results.
+
+A training loop needs one call per iteration, on every rank::
+
+    init_consensus_process_group()                 # torchrun env vars, or rank=, world_size=
+    mixer = DistributedConsensusMixer(agent.net, Topology.ring(world_size))
+    for step in range(T):
+        loss.backward()
+        mixer.mix()                                # CTA: between backward and step (the paper)
+        optimizer.step()                           # (ATC: mix() after the step instead)
+
+Security: torch.distributed has no authentication and no encryption. Anyone who can reach the
+store port or the gloo/NCCL ports can join or read and inject parameters. Everything here binds
+to 127.0.0.1 unless you name another address; across machines use a trusted, private network.
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+import os
+import socket
+import sys
+import time
+
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from .mixer import ConsensusMixer, mixing_matrix_power
+from .topology import Topology, TopologySchedule
+
+__all__ = [
+    "ConsensusPeerError",
+    "DEFAULT_TIMEOUT_S",
+    "DistributedConsensusMixer",
+    "init_consensus_process_group",
+]
+
+DEFAULT_TIMEOUT_S = 300.0  # above the slowest real-robot step (a pick, a retry, a reset)
+
+
+class ConsensusPeerError(RuntimeError):
+    """A consensus collective failed: a peer died, hung past the timeout, or is unreachable."""
+
+
+def _is_loopback(addr: str) -> bool:
+    if addr == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(addr).is_loopback
+    except ValueError:
+        return False
+
+
+def _loopback_interface() -> str:
+    return "lo0" if sys.platform == "darwin" else "lo"
+
+
+def init_consensus_process_group(
+    *,
+    rank: int | None = None,
+    world_size: int | None = None,
+    backend: str | None = None,
+    master_addr: str | None = None,
+    master_port: int | None = None,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    interface: str | None = None,
+) -> None:
+    """Start the default process group for consensus, bound to loopback unless told otherwise.
+
+    Under ``torchrun`` call it with no arguments (``timeout_s``, ``backend`` and ``interface``
+    still apply): rank, world size, ``MASTER_ADDR`` and ``MASTER_PORT`` come from the
+    environment (torchrun's rendezvous store is torchrun's own: pass
+    ``--master-addr=127.0.0.1`` / ``--rdzv-endpoint=127.0.0.1:PORT`` for a single machine).
+    Without torchrun, pass ``rank`` and ``world_size``; rank 0 then opens the TCP store on
+    ``master_addr:master_port`` itself, listening on that address only.
+
+    Keyword Args:
+        rank (int, optional): this process's rank (default ``$RANK``).
+        world_size (int, optional): number of agents M (default ``$WORLD_SIZE``).
+        backend (str, optional): ``"gloo"`` (CPU tensors) or ``"nccl"`` (CUDA tensors); default
+            ``"nccl"`` if CUDA is available, else ``"gloo"``.
+        master_addr (str, optional): address of rank 0's store; default ``$MASTER_ADDR`` or
+            ``"127.0.0.1"``. A non-loopback address exposes the unauthenticated store and data
+            ports on that network: use only a trusted, private one.
+        master_port (int, optional): store port; default ``$MASTER_PORT`` or 29500.
+        timeout_s (float): timeout of every collective, seconds (default 300). A dead or hung
+            peer makes the others raise within it.
+        interface (str, optional): network interface for the data connections
+            (``GLOO_SOCKET_IFNAME`` / ``NCCL_SOCKET_IFNAME``); default the loopback interface
+            when ``master_addr`` is loopback.
+
+    Examples:
+        >>> # python -c "...; init_consensus_process_group(rank=r, world_size=4)" x 4, or
+        >>> # torchrun --nproc-per-node=4 --master-addr=127.0.0.1 train.py   (no arguments)
+    """
+    if dist.is_initialized():
+        raise RuntimeError(
+            "a default process group already exists. Fix: call init_consensus_process_group "
+            "once per process (or skip it and build DistributedConsensusMixer on your group)."
+        )
+    if rank is None:
+        rank = int(os.environ.get("RANK", "-1"))
+    if world_size is None:
+        world_size = int(os.environ.get("WORLD_SIZE", "-1"))
+    if rank < 0 or world_size < 1 or rank >= world_size:
+        raise ValueError(
+            f"need 0 <= rank < world_size, got rank={rank}, world_size={world_size}. Fix: run "
+            "under torchrun (it sets RANK/WORLD_SIZE) or pass rank= and world_size=."
+        )
+    if timeout_s <= 0:
+        raise ValueError(f"timeout_s must be > 0, got {timeout_s}.")
+    if backend is None:
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+    addr = master_addr or os.environ.get("MASTER_ADDR") or "127.0.0.1"
+    port = int(master_port or os.environ.get("MASTER_PORT") or 29500)
+    if interface is None and _is_loopback(addr):
+        interface = _loopback_interface()
+    if interface is not None:
+        os.environ.setdefault("GLOO_SOCKET_IFNAME", interface)
+        os.environ.setdefault("NCCL_SOCKET_IFNAME", interface)
+    timeout = datetime.timedelta(seconds=timeout_s)
+    under_torchrun = "TORCHELASTIC_RUN_ID" in os.environ
+    if under_torchrun:
+        env_addr, env_port = os.environ.get("MASTER_ADDR"), os.environ.get("MASTER_PORT")
+        if (master_addr not in (None, env_addr)) or (
+            master_port is not None and str(master_port) != env_port
+        ):
+            raise ValueError(
+                f"under torchrun the store address is torchrun's ({env_addr}:{env_port}), got "
+                f"master_addr={master_addr!r}, master_port={master_port!r}. Fix: pass "
+                "--master-addr/--master-port (or --rdzv-endpoint) to torchrun instead."
+            )
+        dist.init_process_group(backend, rank=rank, world_size=world_size, timeout=timeout)
+        return
+    if rank == 0:
+        # Bind the store's listening socket ourselves so it listens on `addr` only
+        # (TCPStore alone would listen on every interface).
+        family = socket.AF_INET6 if ":" in addr else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((addr, port))
+        except OSError as e:
+            sock.close()
+            raise RuntimeError(
+                f"rank 0 cannot listen on {addr}:{port} ({e}). Fix: pick a free master_port or "
+                "stop the process that holds it."
+            ) from e
+        sock.listen(max(128, world_size))
+        store = dist.TCPStore(
+            addr, port, world_size, True, timeout, wait_for_workers=False,
+            master_listen_fd=sock.fileno(),
+        )
+        _KEEP_ALIVE.append(sock)  # the store listens on this fd: keep it open
+    else:
+        try:
+            store = dist.TCPStore(addr, port, world_size, False, timeout)
+        except Exception as e:  # noqa: BLE001 - re-raised with the fix
+            raise ConsensusPeerError(
+                f"rank {rank} could not reach the store at {addr}:{port} within {timeout_s:.0f} "
+                f"s ({e}). Fix: start rank 0, check master_addr/master_port."
+            ) from e
+    dist.init_process_group(
+        backend, store=store, rank=rank, world_size=world_size, timeout=timeout
+    )
+    _KEEP_ALIVE.append(store)
+
+
+_KEEP_ALIVE: list = []  # the stores / listening sockets this process created
+
+# torch >= 2.14 names it all_gather_single (all_gather_into_tensor is deprecated there)
+_all_gather_flat = getattr(dist, "all_gather_single", None) or dist.all_gather_into_tensor
+
+
+class DistributedConsensusMixer:
+    """One agent per rank: ``mix()`` replaces this rank's parameters by its row of ``W psi``.
+
+    The module's floating-point parameters (and buffers, with ``include_buffers``) become views
+    of one flat buffer per dtype/device, exactly as in :class:`ConsensusMixer` (Parameter
+    identity kept, so the optimizer and loss built before still work; gradients and optimizer
+    state untouched; integer buffers never mixed). Every rank must build the mixer (it is a
+    collective: it checks that all ranks hold the same architecture) and call :meth:`mix`
+    equally often.
+
+    Args:
+        module (nn.Module): this rank's agent (its online network).
+        topology (Topology or TopologySchedule): over all ``world_size`` ranks; agent index =
+            rank in ``group``. Must be the same on every rank.
+
+    Keyword Args:
+        include_buffers (bool): also mix floating-point buffers. Default ``True``.
+        steps (int): consensus iterations per mix (``W ** steps``). Default 1.
+        group (ProcessGroup, optional): default the default group.
+        timeout_s (float, optional): give the mixer its own group with this collective timeout
+            (seconds); default: the group's timeout (``init_consensus_process_group``'s).
+
+    Raises:
+        ConsensusPeerError: from :meth:`mix` when a peer died, hung past the timeout or cannot
+            be reached. The group is then unusable; restart the job (e.g. ``torchrun
+            --max-restarts``) from the last checkpoints.
+
+    Examples:
+        >>> # on every rank, after init_consensus_process_group():
+        >>> # mixer = DistributedConsensusMixer(net, Topology.ring(dist.get_world_size()))
+        >>> # loss.backward(); mixer.mix(); optimizer.step()          # CTA, the paper
+    """
+
+    def __init__(
+        self,
+        module: nn.Module,
+        topology: Topology | TopologySchedule,
+        *,
+        include_buffers: bool = True,
+        steps: int = 1,
+        group=None,
+        timeout_s: float | None = None,
+    ) -> None:
+        if not dist.is_available() or not dist.is_initialized():
+            raise ValueError(
+                "torch.distributed is not initialised. Fix: call "
+                "init_consensus_process_group() (or dist.init_process_group) on every rank "
+                "before building the mixer."
+            )
+        if not isinstance(module, nn.Module):
+            raise ValueError(
+                f"expected this rank's nn.Module, got {type(module).__name__}. Fix: pass the one "
+                "agent this process trains."
+            )
+        if timeout_s is not None:
+            if timeout_s <= 0:
+                raise ValueError(f"timeout_s must be > 0, got {timeout_s}.")
+            group = dist.new_group(timeout=datetime.timedelta(seconds=timeout_s))
+            self._own_group = True
+        else:
+            self._own_group = False
+        self.group = group
+        self.timeout_s = timeout_s
+        self.rank = dist.get_rank(group)
+        self._num_agents = dist.get_world_size(group)
+        self.steps = steps
+        self.include_buffers = include_buffers
+        self.num_mixes = 0
+        self._local = ConsensusMixer(
+            [module], Topology.complete(1), include_buffers=include_buffers, steps=1
+        )
+        self._check_same_on_all_ranks(topology)
+        self.topology = topology
+        self._gathered = {
+            k: torch.empty(self._num_agents, f.shape[1], dtype=f.dtype, device=f.device)
+            for k, f in self._local.flat_buffers.items()
+        }
+        self._w_cache: dict = {}
+
+    def _check_same_on_all_ranks(self, topology) -> None:
+        layout = [(n, str(g)) for n, g in zip(self._local.mixed_names, self._shapes(), strict=True)]
+        topo = topology.adjacency.tolist() if isinstance(topology, Topology) else None
+        mine = {"layout": layout, "topology": topo, "steps": self.steps,
+                "include_buffers": self.include_buffers}
+        everyone = [None] * self._num_agents
+        dist.all_gather_object(everyone, mine, group=self.group)
+        for r, theirs in enumerate(everyone):
+            if theirs["layout"] != everyone[0]["layout"]:
+                diff = next(
+                    (a, b) for a, b in zip(everyone[0]["layout"] + [None],
+                                           theirs["layout"] + [None], strict=False) if a != b
+                )
+                raise ValueError(
+                    f"rank {r} holds a different architecture from rank 0 (first difference: "
+                    f"rank 0 {diff[0]} vs rank {r} {diff[1]}). Fix: every rank must build the "
+                    "same network with the same config."
+                )
+            for key in ("topology", "steps", "include_buffers"):
+                if theirs[key] != everyone[0][key]:
+                    raise ValueError(
+                        f"rank {r} uses a different {key} from rank 0. Fix: pass the same "
+                        f"{key} on every rank, or mixing is not doubly stochastic."
+                    )
+
+    def _shapes(self):
+        out = []
+        for g in self._local._groups.values():
+            for e in g.entries:
+                out.append((tuple(e.shape), str(g.dtype)))
+        return out
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def num_agents(self) -> int:
+        """M = the group's world size."""
+        return self._num_agents
+
+    @property
+    def topology(self):
+        """The topology or schedule (same on every rank)."""
+        return self._topology
+
+    @topology.setter
+    def topology(self, topology) -> None:
+        n = getattr(topology, "num_agents", None)
+        if not isinstance(topology, (Topology, TopologySchedule)) and not callable(topology):
+            raise ValueError(f"topology must be a Topology, got {type(topology).__name__}.")
+        if n is not None and n != self._num_agents:
+            raise ValueError(
+                f"topology has {n} agents but the group has {self._num_agents} ranks. Fix: "
+                f"Topology.ring({self._num_agents}) etc., one agent per rank."
+            )
+        self._topology = topology
+        self._w_cache = {}
+
+    @property
+    def flat_buffers(self) -> dict:
+        """This rank's stacked storage, ``[1, N]`` per (dtype, device)."""
+        return self._local.flat_buffers
+
+    @property
+    def numel_per_agent(self) -> int:
+        """Mixed scalars per agent."""
+        return self._local.numel_per_agent
+
+    def verify(self) -> None:
+        """Check the module's tensors still view the flat storage."""
+        self._local.verify()
+
+    def rebind(self) -> None:
+        """Re-attach tensors whose storage was replaced (e.g. after ``module.to``)."""
+        self._local.rebind()
+
+    def topology_at(self, step: int | None = None) -> Topology:
+        """The topology of the next mix."""
+        t = self._topology
+        if isinstance(t, Topology):
+            return t
+        return t(self.num_mixes if step is None else step)
+
+    # ------------------------------------------------------------------ the consensus step
+    @torch.no_grad()
+    def mix(self, topology: Topology | None = None, *, step: int | None = None) -> None:
+        """All-gather the agents' parameters and apply this rank's row of ``W ** steps``.
+
+        Raises:
+            ConsensusPeerError: a peer died, hung past the timeout, or is unreachable.
+        """
+        topo = topology if topology is not None else self.topology_at(step)
+        if topo.num_agents != self._num_agents:
+            raise ValueError(f"topology has {topo.num_agents} agents, group {self._num_agents}.")
+        self._local._check_bound()
+        key = topo
+        w_row = self._w_cache.get(key)
+        if w_row is None:
+            w_row = mixing_matrix_power(topo, self.steps)[self.rank].view(1, -1)
+            self._w_cache = {key: w_row}
+        for k, flat in self._local.flat_buffers.items():
+            gathered = self._gathered[k]
+            t0 = time.monotonic()
+            try:
+                _all_gather_flat(gathered.view(-1), flat.view(-1), group=self.group)
+            except Exception as e:  # noqa: BLE001 - DistBackendError, DistNetworkError, ...
+                raise ConsensusPeerError(
+                    f"rank {self.rank}/{self._num_agents}: consensus all_gather failed after "
+                    f"{time.monotonic() - t0:.1f} s (timeout {self._timeout_text()}) at mix "
+                    f"{self.num_mixes}: a peer process died, hung or is unreachable. The process "
+                    "group is unusable now: stop this process and restart the job (torchrun "
+                    "--max-restarts resumes from the last checkpoints). Cause: "
+                    f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+                ) from e
+            torch.mm(w_row.to(device=flat.device, dtype=flat.dtype), gathered, out=flat)
+        self.num_mixes += 1
+
+    def _timeout_text(self) -> str:
+        return f"{self.timeout_s:g} s" if self.timeout_s is not None else "of the process group"
+
+    def state_dict(self) -> dict:
+        """The mix counter (parameters live in the agent's own state dict)."""
+        return {"num_mixes": self.num_mixes}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        """Restore the mix counter."""
+        self.num_mixes = int(state_dict.get("num_mixes", 0))
+
+    def close(self) -> None:
+        """Destroy the mixer's own group (if ``timeout_s`` created one)."""
+        if self._own_group and self.group is not None:
+            try:
+                dist.destroy_process_group(self.group)
+            finally:
+                self.group = None
+
+    def __repr__(self) -> str:
+        return (
+            f"DistributedConsensusMixer(rank={self.rank}, num_agents={self._num_agents}, "
+            f"numel_per_agent={self.numel_per_agent}, steps={self.steps}, "
+            f"topology={self._topology!r})"
+        )

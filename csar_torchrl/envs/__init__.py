@@ -1,0 +1,40 @@
+"""Suction pick-and-place environments for CSAR.
+
+- :class:`SimUR5Env`: the simulated UR5 (PyBullet), a TorchRL ``EnvBase``.
+- :class:`SuctionPickEnv` + :class:`SuctionBackend`: the shared env over any backend (the real
+  robot builds :class:`RealUR5Env` on it in :mod:`csar_torchrl.envs.real`).
+- :mod:`~csar_torchrl.envs.heightmap`, :mod:`~csar_torchrl.envs.camera`,
+  :mod:`~csar_torchrl.envs.rewards`, :mod:`~csar_torchrl.envs.objects`.
+
+Importing this package registers the Gymnasium id ``csar_torchrl/SuctionPick-v0``.
+"""
+
+import gymnasium as _gym
+
+from csar_torchrl.envs.camera import CameraIntrinsics, CameraPose, PinholeCamera
+from csar_torchrl.envs.heightmap import Workspace, project_to_heightmap
+from csar_torchrl.envs.rewards import BinaryReward, GradedReward, make_reward
+from csar_torchrl.envs.sim_env import SimUR5Env
+from csar_torchrl.envs.suction_env import Heightmaps, PickOutcome, SuctionBackend, SuctionPickEnv
+
+GYM_ID = "csar_torchrl/SuctionPick-v0"
+
+if GYM_ID not in _gym.registry:
+    _gym.register(id=GYM_ID, entry_point="csar_torchrl.envs.gym_env:SuctionPickGymEnv")
+
+__all__ = [
+    "BinaryReward",
+    "CameraIntrinsics",
+    "CameraPose",
+    "GYM_ID",
+    "GradedReward",
+    "Heightmaps",
+    "PickOutcome",
+    "PinholeCamera",
+    "SimUR5Env",
+    "SuctionBackend",
+    "SuctionPickEnv",
+    "Workspace",
+    "make_reward",
+    "project_to_heightmap",
+]

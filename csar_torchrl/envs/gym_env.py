@@ -1,0 +1,106 @@
+"""Gymnasium interface: ``gymnasium.make("csar_torchrl/SuctionPick-v0", **SimUR5Env kwargs)``.
+
+Observation: ``Dict(color_heightmap=Box(0, 255, (3, H, W), uint8), depth_heightmap=Box(0,
+max_height, (1, H, W), float32))``; action: ``Discrete(H * W)`` (row-major pixel ``i * W + j``);
+``info`` carries ``suction_success``, ``object_count`` and the backend's pick diagnostics.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+from tensordict import TensorDict
+
+from csar_torchrl.envs.sim_env import SimUR5Env
+
+__all__ = ["SuctionPickGymEnv", "GYM_ID"]
+
+GYM_ID = "csar_torchrl/SuctionPick-v0"
+
+
+class SuctionPickGymEnv(gym.Env):
+    """The simulated suction task as a :class:`gymnasium.Env` (wraps :class:`SimUR5Env`).
+
+    Keyword Args:
+        render_mode: ``None`` or ``"rgb_array"`` (the colour heightmap, ``[H, W, 3]``).
+        **kwargs: any :class:`~csar_torchrl.envs.SimUR5Env` keyword argument.
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> import csar_torchrl.envs  # registers the id
+        >>> env = gym.make("csar_torchrl/SuctionPick-v0", heightmap_size=32,
+        ...                heightmap_resolution=0.014, camera="orthographic", motion="kinematic")
+        >>> obs, info = env.reset(seed=0)
+        >>> obs["depth_heightmap"].shape, int(env.action_space.n)
+        ((1, 32, 32), 1024)
+        >>> env.close()
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, *, render_mode: str | None = None, **kwargs: Any) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"Unknown render_mode {render_mode!r}; use None or 'rgb_array'.")
+        self.render_mode = render_mode
+        self.env = SimUR5Env(**kwargs)
+        h, w = self.env.heightmap_shape
+        self.observation_space = spaces.Dict(
+            {
+                "color_heightmap": spaces.Box(0, 255, (3, h, w), np.uint8),
+                "depth_heightmap": spaces.Box(
+                    0.0, float(self.env.workspace.max_height), (1, h, w), np.float32
+                ),
+            }
+        )
+        self.action_space = spaces.Discrete(h * w)
+        self._td: TensorDict | None = None
+
+    @staticmethod
+    def _obs(td) -> dict[str, np.ndarray]:
+        return {
+            "color_heightmap": td["color_heightmap"].cpu().numpy(),
+            "depth_heightmap": td["depth_heightmap"].cpu().numpy(),
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.env.set_seed(int(seed))
+        self._td = self.env.reset()
+        return self._obs(self._td), {"object_count": int(self._td["object_count"])}
+
+    def step(self, action):
+        if self._td is None:
+            raise RuntimeError("Call reset() before step().")
+        if not self.action_space.contains(action):
+            raise ValueError(
+                f"Action {action!r} is not in Discrete({self.action_space.n}); pass the "
+                "row-major pixel index i * W + j."
+            )
+        td = self._td.clone(False)
+        td["action"] = torch.tensor(int(action), dtype=torch.int64)
+        nxt = self.env.step(td)["next"]
+        self._td = nxt
+        outcome = self.env.last_outcome
+        info = {
+            "suction_success": bool(nxt["suction_success"]),
+            "object_count": int(nxt["object_count"]),
+            "distance": None if outcome is None else outcome.distance,
+        }
+        return (
+            self._obs(nxt), float(nxt["reward"]), bool(nxt["terminated"]),
+            bool(nxt["truncated"]), info,
+        )
+
+    def render(self):
+        if self.render_mode == "rgb_array" and self._td is not None:
+            return self._td["color_heightmap"].permute(1, 2, 0).cpu().numpy()
+        return None
+
+    def close(self) -> None:
+        if not self.env.is_closed:
+            self.env.close()

@@ -1,0 +1,167 @@
+"""Object sets, as plain shape descriptions (no PyBullet here).
+
+Every object has a flat top face, sits flat on the table, and is described by parts in its own
+frame (origin at the bottom centre of its bounding box, z up):
+
+- ``"box"`` parts: ``half_extents`` (x, y, z) and an ``offset`` of the part centre;
+- ``"cylinder"`` parts: ``radius``, ``height`` and ``offset``;
+- ``"prism"`` parts: a convex polygon ``vertices`` (x, y) extruded to ``height``.
+
+Sets, selected by name:
+
+- ``"cubes"``: ``num_objects`` cubes of side ``size`` (default 0.05 m, the paper's sim cubes;
+  the real ones are 0.065 m);
+- ``"cylinders"``: radius 2.0-3.0 cm, height 3-6 cm;
+- ``"novel"``: irregular shapes of different heights, generated: random convex prisms
+  (5-8 sides), L-shapes, two-level stepped blocks and hexagonal prisms, 2.5-7 cm high.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["ObjectPart", "ObjectSpec", "OBJECT_SETS", "make_object_specs"]
+
+OBJECT_SETS = ("cubes", "cylinders", "novel")
+
+
+@dataclass(frozen=True)
+class ObjectPart:
+    kind: str  # "box" | "cylinder" | "prism"
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    half_extents: tuple[float, float, float] | None = None
+    radius: float | None = None
+    height: float | None = None
+    vertices: tuple[tuple[float, float], ...] | None = None
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """One object: its parts, colour, mass and footprint radius (for non-overlapping layout)."""
+
+    name: str
+    parts: tuple[ObjectPart, ...]
+    height: float
+    footprint_radius: float
+    color: tuple[float, float, float, float]
+    mass: float = 0.1
+    meta: dict = field(default_factory=dict, compare=False)
+
+
+def _color(rng: np.random.Generator) -> tuple[float, float, float, float]:
+    # Saturated random colours, kept away from the grey table.
+    hue = rng.uniform(0.0, 1.0)
+    sat = rng.uniform(0.6, 1.0)
+    val = rng.uniform(0.6, 1.0)
+    i = int(hue * 6) % 6
+    f = hue * 6 - int(hue * 6)
+    p_, q_, t_ = val * (1 - sat), val * (1 - f * sat), val * (1 - (1 - f) * sat)
+    rgb = [(val, t_, p_), (q_, val, p_), (p_, val, t_), (p_, q_, val), (t_, p_, val),
+           (val, p_, q_)][i]
+    return (float(rgb[0]), float(rgb[1]), float(rgb[2]), 1.0)
+
+
+def _cube(rng, size: float, k: int) -> ObjectSpec:
+    h = size / 2.0
+    part = ObjectPart("box", (0.0, 0.0, h), half_extents=(h, h, h))
+    return ObjectSpec(f"cube_{k}", (part,), size, h * math.sqrt(2.0), _color(rng),
+                      mass=0.1 * (size / 0.05) ** 3)
+
+
+def _cylinder(rng, k: int) -> ObjectSpec:
+    r = float(rng.uniform(0.02, 0.03))
+    height = float(rng.uniform(0.03, 0.06))
+    part = ObjectPart("cylinder", (0.0, 0.0, height / 2), radius=r, height=height)
+    return ObjectSpec(f"cylinder_{k}", (part,), height, r, _color(rng), mass=0.08)
+
+
+def _convex_polygon(rng, n: int, r_min: float, r_max: float) -> tuple[tuple[float, float], ...]:
+    # Keep the polygon reasonably round: spread angles with jitter around a regular polygon.
+    base = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    angles = base + rng.uniform(-0.25, 0.25, n) * (2 * math.pi / n)
+    radii = rng.uniform(r_min, r_max, n)
+    pts = np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1)
+    # Convex hull (monotone chain) so the prism is convex whatever the radii.
+    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower, upper = [], []
+    for pt in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], pt) <= 0:
+            lower.pop()
+        lower.append(tuple(pt))
+    for pt in pts[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], pt) <= 0:
+            upper.pop()
+        upper.append(tuple(pt))
+    hull = lower[:-1] + upper[:-1]
+    return tuple((float(x), float(y)) for x, y in hull)
+
+
+def _novel(rng, k: int) -> ObjectSpec:
+    kind = ("prism", "l_shape", "stepped", "hexagon")[k % 4]
+    height = float(rng.uniform(0.025, 0.07))
+    if kind == "prism":
+        verts = _convex_polygon(rng, int(rng.integers(5, 9)), 0.022, 0.035)
+        part = ObjectPart("prism", (0.0, 0.0, 0.0), height=height, vertices=verts)
+        radius = max(math.hypot(x, y) for x, y in verts)
+        parts = (part,)
+    elif kind == "hexagon":
+        r = float(rng.uniform(0.022, 0.032))
+        verts = tuple((r * math.cos(a), r * math.sin(a))
+                      for a in np.linspace(0, 2 * math.pi, 6, endpoint=False))
+        parts = (ObjectPart("prism", (0.0, 0.0, 0.0), height=height, vertices=verts),)
+        radius = r
+    elif kind == "l_shape":
+        a = float(rng.uniform(0.05, 0.07))  # long arm
+        w = float(rng.uniform(0.025, 0.032))  # arm width
+        hz = height / 2
+        # arm1 runs along y on the -x side; arm2 runs along +x from its -y end.
+        arm1 = ObjectPart("box", (-(a - w) / 2, 0.0, hz), half_extents=(w / 2, a / 2, hz))
+        arm2 = ObjectPart("box", (w / 2, -(a - w) / 2, hz), half_extents=((a - w) / 2, w / 2, hz))
+        parts = (arm1, arm2)
+        radius = a / math.sqrt(2.0)
+    else:  # stepped: a low wide block with a taller block on one half
+        lx, ly = float(rng.uniform(0.05, 0.065)), float(rng.uniform(0.035, 0.045))
+        low = float(rng.uniform(0.02, 0.035))
+        height = max(height, low + 0.015)
+        base = ObjectPart("box", (lx / 4, 0.0, low / 2), half_extents=(lx / 4, ly / 2, low / 2))
+        tall = ObjectPart("box", (-lx / 4, 0.0, height / 2),
+                          half_extents=(lx / 4, ly / 2, height / 2))
+        parts = (base, tall)
+        radius = math.hypot(lx / 2, ly / 2)
+    return ObjectSpec(f"{kind}_{k}", parts, height, radius, _color(rng), mass=0.08,
+                      meta={"kind": kind})
+
+
+def make_object_specs(
+    object_set: str, num_objects: int, rng: np.random.Generator, *, size: float = 0.05
+) -> list[ObjectSpec]:
+    """``num_objects`` shapes of ``object_set`` (``"cubes"``, ``"cylinders"``, ``"novel"``).
+
+    Examples:
+        >>> specs = make_object_specs("novel", 4, np.random.default_rng(0))
+        >>> sorted({s.meta["kind"] for s in specs})
+        ['hexagon', 'l_shape', 'prism', 'stepped']
+    """
+    if object_set not in OBJECT_SETS:
+        raise ValueError(
+            f"Unknown object set {object_set!r}; choose one of {', '.join(OBJECT_SETS)}."
+        )
+    if num_objects < 1:
+        raise ValueError(f"num_objects must be >= 1, got {num_objects}.")
+    if object_set == "cubes":
+        if not 0.01 <= size <= 0.15:
+            raise ValueError(
+                f"Cube size {size} m is outside [0.01, 0.15] m; the paper uses 0.05 (sim) and "
+                "0.065 (real)."
+            )
+        return [_cube(rng, size, k) for k in range(num_objects)]
+    if object_set == "cylinders":
+        return [_cylinder(rng, k) for k in range(num_objects)]
+    return [_novel(rng, k) for k in range(num_objects)]

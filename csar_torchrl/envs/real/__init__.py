@@ -1,0 +1,86 @@
+"""The real UR5 environment: drivers, safety layer, calibration, simulated hardware.
+
+- :class:`RealUR5Env` — the shared suction env over :class:`HardwareBackend`; by default over
+  :class:`SimulatedHardware` (a PyBullet cell with a :class:`RealityGap`).
+- Interfaces: :class:`ArmDriver`, :class:`GripperDriver`, :class:`RGBDCamera`.
+- Drivers (hardware packages imported lazily; a missing one raises an ``ImportError`` naming
+  the extra): :class:`~csar_torchrl.envs.real.ur_arm.URRTDEArm` (``[ur]``),
+  :class:`~csar_torchrl.envs.real.epick.EPickSocketGripper`,
+  :class:`~csar_torchrl.envs.real.epick.EPickModbusGripper` (``[epick]``),
+  :class:`~csar_torchrl.envs.real.epick.ToolDigitalOutputGripper` (``[ur]``),
+  :class:`~csar_torchrl.envs.real.cameras.AzureKinectCamera` (``[kinect]``),
+  :class:`~csar_torchrl.envs.real.cameras.RealSenseCamera` (``[realsense]``),
+  :class:`~csar_torchrl.envs.real.cameras.ReplayCamera`.
+- :class:`SafetyLayer` / :class:`SafetyLimits` / :class:`UnsafeCommandError`.
+- :mod:`~csar_torchrl.envs.real.calibration` (``csar-calibrate``).
+"""
+
+from csar_torchrl.envs.real.calibration import BoardSpec, CameraCalibration
+from csar_torchrl.envs.real.cameras import (
+    AzureKinectCamera,
+    RealSenseCamera,
+    ReplayCamera,
+    StaticCamera,
+    record_frames,
+)
+from csar_torchrl.envs.real.epick import (
+    EPickModbusGripper,
+    EPickSocketGripper,
+    ToolDigitalOutputGripper,
+)
+from csar_torchrl.envs.real.epick_server import EPickLoopbackServer
+from csar_torchrl.envs.real.interfaces import (
+    ArmDriver,
+    ArmMotionError,
+    ArmStatus,
+    CameraError,
+    GripperDriver,
+    GripperError,
+    HardwareError,
+    HardwareSet,
+    ProtectiveStopError,
+    RGBDCamera,
+    RGBDFrame,
+)
+from csar_torchrl.envs.real.kinematic_arm import KinematicArm
+from csar_torchrl.envs.real.real_env import HardwareBackend, RealUR5Env, RobotFaultError
+from csar_torchrl.envs.real.real_heightmap import RealHeightmapProjector
+from csar_torchrl.envs.real.safety import SafetyLayer, SafetyLimits, UnsafeCommandError
+from csar_torchrl.envs.real.sim_hardware import RealityGap, SimulatedHardware
+from csar_torchrl.envs.real.ur_arm import URRTDEArm
+
+__all__ = [
+    "ArmDriver",
+    "ArmMotionError",
+    "ArmStatus",
+    "AzureKinectCamera",
+    "BoardSpec",
+    "CameraCalibration",
+    "CameraError",
+    "EPickLoopbackServer",
+    "EPickModbusGripper",
+    "EPickSocketGripper",
+    "GripperDriver",
+    "GripperError",
+    "HardwareBackend",
+    "HardwareError",
+    "HardwareSet",
+    "KinematicArm",
+    "ProtectiveStopError",
+    "RGBDCamera",
+    "RGBDFrame",
+    "RealHeightmapProjector",
+    "RealSenseCamera",
+    "RealUR5Env",
+    "RealityGap",
+    "ReplayCamera",
+    "RobotFaultError",
+    "SafetyLayer",
+    "SafetyLimits",
+    "SimulatedHardware",
+    "StaticCamera",
+    "ToolDigitalOutputGripper",
+    "URRTDEArm",
+    "UnsafeCommandError",
+    "record_frames",
+]

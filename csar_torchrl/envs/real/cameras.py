@@ -1,0 +1,298 @@
+"""RGB-D camera drivers: Azure Kinect (``pyk4a``), RealSense (``pyrealsense2``), replay from disk.
+
+All return :class:`~csar_torchrl.envs.real.interfaces.RGBDFrame`: RGB uint8 colour, float32
+depth in metres **registered to the colour image**, 0 = invalid (no return, saturation, out of
+range), plus the colour camera's intrinsics and OpenCV distortion coefficients.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from csar_torchrl.envs.camera import CameraIntrinsics
+from csar_torchrl.envs.real._optional import require
+from csar_torchrl.envs.real.interfaces import (
+    CameraError,
+    RGBDCamera,
+    RGBDFrame,
+    intrinsics_from_dict,
+    intrinsics_to_dict,
+)
+
+
+class _CalibratedCamera(RGBDCamera):
+    """A camera whose intrinsics and distortion are read once (``_intrinsics``,
+    ``_distortion``)."""
+
+    _intrinsics: CameraIntrinsics
+    _distortion: np.ndarray
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        return self._intrinsics
+
+    @property
+    def distortion(self) -> np.ndarray:
+        return self._distortion
+
+
+class AzureKinectCamera(_CalibratedCamera):
+    """Azure Kinect DK through ``pyk4a`` (``pip install csar_torchrl[kinect]``).
+
+    Depth is ``capture.transformed_depth`` (the depth camera re-projected into the colour camera
+    by the Azure Kinect SDK), in millimetres, 0 = invalid. Distortion is the colour camera's
+    factory calibration (OpenCV rational model, 8 coefficients).
+
+    Keyword Args:
+        color_resolution: ``"720p"``, ``"1080p"``, ``"1440p"``, ``"1536p"``, ``"2160p"``.
+        depth_mode: ``"NFOV_UNBINNED"``, ``"NFOV_2X2BINNED"``, ``"WFOV_2X2BINNED"``, ...
+        device_id: which Kinect.
+        timeout: seconds to wait for a capture.
+    """
+
+    _RES = {"720p": "RES_720P", "1080p": "RES_1080P", "1440p": "RES_1440P",
+            "1536p": "RES_1536P", "2160p": "RES_2160P"}
+
+    def __init__(
+        self,
+        *,
+        color_resolution: str = "720p",
+        depth_mode: str = "NFOV_UNBINNED",
+        device_id: int = 0,
+        timeout: float = 2.0,
+    ):
+        k4a = require("pyk4a")
+        if color_resolution not in self._RES:
+            raise ValueError(
+                f"color_resolution {color_resolution!r} unknown; use one of {list(self._RES)}."
+            )
+        config = k4a.Config(
+            color_resolution=getattr(k4a.ColorResolution, self._RES[color_resolution]),
+            depth_mode=getattr(k4a.DepthMode, depth_mode),
+            color_format=k4a.ImageFormat.COLOR_BGRA32,
+            synchronized_images_only=True,
+        )
+        self._k4a = k4a
+        self.device = k4a.PyK4A(config, device_id=device_id)
+        self.device.start()
+        self.timeout = float(timeout)
+        calib = self.device.calibration
+        K = np.asarray(calib.get_camera_matrix(k4a.CalibrationType.COLOR), dtype=np.float64)
+        dist = np.asarray(calib.get_distortion_coefficients(k4a.CalibrationType.COLOR),
+                          dtype=np.float64)
+        first = self._grab()
+        h, w = first.color.shape[:2]
+        self._intrinsics = CameraIntrinsics(w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        self._distortion = dist
+        self._first: RGBDFrame | None = first
+
+    def _grab(self):
+        try:
+            cap = self.device.get_capture(timeout=int(self.timeout * 1000))
+        except Exception as err:  # noqa: BLE001 - pyk4a raises K4ATimeoutException etc.
+            raise CameraError(f"Azure Kinect capture failed: {err}") from err
+        if cap.color is None or cap.transformed_depth is None:
+            raise CameraError("Azure Kinect capture has no colour or no transformed depth.")
+        return cap
+
+    def capture(self) -> RGBDFrame:
+        """One aligned frame (BGRA -> RGB, mm -> m)."""
+        cap = self._first if self._first is not None else self._grab()
+        self._first = None
+        color = np.ascontiguousarray(cap.color[..., 2::-1])
+        depth = cap.transformed_depth.astype(np.float32) / 1000.0
+        return RGBDFrame(color, depth, self._intrinsics, self._distortion, time.time())
+
+    def close(self) -> None:
+        self.device.stop()
+
+
+class RealSenseCamera(_CalibratedCamera):
+    """Intel RealSense (D4xx) through ``pyrealsense2`` (``pip install csar_torchrl[realsense]``).
+
+    Depth is aligned to colour with ``rs.align(rs.stream.color)`` and scaled by the device's
+    depth scale; 0 = invalid. Distortion: the colour stream's ``coeffs`` (usually zero on D4xx
+    colour sensors).
+
+    Keyword Args:
+        width, height, fps: stream settings for both colour and depth.
+        serial: a device serial number (None: the first device).
+        timeout: seconds to wait for frames.
+    """
+
+    def __init__(
+        self,
+        *,
+        width: int = 1280,
+        height: int = 720,
+        fps: int = 30,
+        serial: str | None = None,
+        timeout: float = 2.0,
+    ):
+        rs = require("pyrealsense2")
+        self._rs = rs
+        self.pipeline = rs.pipeline()
+        cfg = rs.config()
+        if serial is not None:
+            cfg.enable_device(serial)
+        cfg.enable_stream(rs.stream.color, width, height, rs.format.rgb8, fps)
+        cfg.enable_stream(rs.stream.depth, width, height, rs.format.z16, fps)
+        profile = self.pipeline.start(cfg)
+        self.depth_scale = float(profile.get_device().first_depth_sensor().get_depth_scale())
+        self.align = rs.align(rs.stream.color)
+        intr = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
+        self._intrinsics = CameraIntrinsics(intr.width, intr.height, intr.fx, intr.fy, intr.ppx,
+                                            intr.ppy)
+        self._distortion = np.asarray(intr.coeffs, dtype=np.float64)
+        self.timeout = float(timeout)
+
+    def capture(self) -> RGBDFrame:
+        """One aligned frame."""
+        try:
+            frames = self.pipeline.wait_for_frames(int(self.timeout * 1000))
+        except RuntimeError as err:
+            raise CameraError(f"RealSense wait_for_frames failed: {err}") from err
+        frames = self.align.process(frames)
+        c, d = frames.get_color_frame(), frames.get_depth_frame()
+        if not c or not d:
+            raise CameraError("RealSense frame set has no colour or no depth frame.")
+        color = np.asanyarray(c.get_data()).copy()
+        depth = np.asanyarray(d.get_data()).astype(np.float32) * self.depth_scale
+        return RGBDFrame(color, depth, self._intrinsics, self._distortion, time.time())
+
+    def close(self) -> None:
+        self.pipeline.stop()
+
+
+# ---------------------------------------------------------------------------- static
+class StaticCamera(_CalibratedCamera):
+    """A fixed, exactly known synthetic scene (table + boxes) seen through a distorted lens.
+
+    For dry runs, docs and tests: it always returns the same frame, rendered by
+    :func:`~csar_torchrl.envs.real.synthetic.render_table_scene`. :attr:`T_base_camera` and
+    :attr:`workspace` are the ground truth a projector needs.
+
+    Keyword Args:
+        width, height: image size (default 320x180).
+        distortion: OpenCV ``(k1, k2, p1, p2, k3)``.
+        boxes: :class:`~csar_torchrl.envs.real.synthetic.SceneBox` es (default: one cube).
+        center, camera_height, fov_y_deg: a top-down camera above ``center``.
+        heightmap_size, heightmap_resolution: the :attr:`workspace` grid.
+    """
+
+    def __init__(
+        self,
+        *,
+        width: int = 320,
+        height: int = 180,
+        distortion=(0.08, -0.05, 0.001, -0.001, 0.01),
+        boxes=None,
+        center=(0.5, 0.0),
+        camera_height: float = 0.7,
+        fov_y_deg: float = 45.0,
+        heightmap_size: int = 64,
+        heightmap_resolution: float = 0.007,
+    ):
+        from csar_torchrl.envs.camera import PinholeCamera
+        from csar_torchrl.envs.heightmap import Workspace
+        from csar_torchrl.envs.real.synthetic import SceneBox, render_table_scene
+
+        cam = PinholeCamera.top_down(center=center, height=camera_height, width_px=width,
+                                     height_px=height, fov_y_deg=fov_y_deg)
+        self._intrinsics = cam.intrinsics
+        self._distortion = np.asarray(distortion, dtype=np.float64)
+        self.T_base_camera = cam.pose.matrix
+        self.workspace = Workspace.from_heightmap_size(
+            center, heightmap_size=heightmap_size, resolution=heightmap_resolution
+        )
+        self.boxes = tuple(boxes) if boxes is not None else (SceneBox(center[0], center[1]),)
+        self._color, self._depth = render_table_scene(
+            self._intrinsics, self._distortion, self.T_base_camera, self.boxes
+        )
+
+    def capture(self) -> RGBDFrame:
+        return RGBDFrame(self._color.copy(), self._depth.copy(), self._intrinsics,
+                         self._distortion, time.time())
+
+
+# ---------------------------------------------------------------------------- replay
+_META = "camera.json"
+
+
+def record_frames(camera: RGBDCamera, directory, n: int = 1) -> list[Path]:
+    """Capture ``n`` frames from ``camera`` into ``directory`` (``frame_000000.npz`` ... and
+    ``camera.json`` with intrinsics and distortion) for :class:`ReplayCamera`."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / _META).write_text(
+        json.dumps(intrinsics_to_dict(camera.intrinsics, camera.distortion), indent=2)
+    )
+    existing = len(sorted(directory.glob("frame_*.npz")))
+    paths = []
+    for k in range(n):
+        f = camera.capture()
+        p = directory / f"frame_{existing + k:06d}.npz"
+        np.savez_compressed(p, color=f.color, depth=f.depth.astype(np.float32),
+                            timestamp=np.float64(f.timestamp))
+        paths.append(p)
+    return paths
+
+
+class ReplayCamera(_CalibratedCamera):
+    """Replays frames written by :func:`record_frames` (or any ``frame_*.npz`` with ``color``
+    uint8 ``[H, W, 3]`` and ``depth`` metres ``[H, W]``, plus ``camera.json``).
+
+    Args:
+        directory: the recording folder.
+
+    Keyword Args:
+        loop: start over after the last frame (else raise :class:`CameraError`).
+
+    Examples:
+        >>> import tempfile
+        >>> from csar_torchrl.envs.real.cameras import ReplayCamera, record_frames
+        >>> d = tempfile.mkdtemp()
+        >>> _ = record_frames(StaticCamera(), d, n=2)
+        >>> cam = ReplayCamera(d)
+        >>> cam.capture().depth.dtype
+        dtype('float32')
+    """
+
+    def __init__(self, directory, *, loop: bool = True):
+        self.directory = Path(directory)
+        meta = self.directory / _META
+        if not meta.exists():
+            raise FileNotFoundError(
+                f"ReplayCamera: {meta} not found; record with "
+                "csar_torchrl.envs.real.cameras.record_frames(camera, directory, n)."
+            )
+        self._intrinsics, self._distortion = intrinsics_from_dict(json.loads(meta.read_text()))
+        self.files = sorted(self.directory.glob("frame_*.npz"))
+        if not self.files:
+            raise FileNotFoundError(f"ReplayCamera: no frame_*.npz files in {self.directory}.")
+        self.loop = bool(loop)
+        self._next = 0
+
+    def capture(self) -> RGBDFrame:
+        """The next recorded frame."""
+        if self._next >= len(self.files):
+            if not self.loop:
+                raise CameraError(f"ReplayCamera: all {len(self.files)} frames replayed.")
+            self._next = 0
+        with np.load(self.files[self._next]) as z:
+            color = z["color"].astype(np.uint8)
+            depth = np.nan_to_num(z["depth"].astype(np.float32), nan=0.0, posinf=0.0,
+                                  neginf=0.0)
+            ts = float(z["timestamp"]) if "timestamp" in z else 0.0
+        self._next += 1
+        k = self._intrinsics
+        if color.shape[:2] != (k.height, k.width) or depth.shape != (k.height, k.width):
+            raise CameraError(
+                f"ReplayCamera: frame {self.files[self._next - 1].name} is {color.shape[:2]} / "
+                f"{depth.shape}, but camera.json says {k.height}x{k.width}."
+            )
+        return RGBDFrame(color, depth, self._intrinsics, self._distortion, ts)

@@ -1,0 +1,432 @@
+"""Simulated hardware with a reality gap: the "real robot" wherever no robot is attached.
+
+The three drivers (:class:`SimulatedArm`, :class:`SimulatedSuctionGripper`,
+:class:`SimulatedRGBDCamera`) implement the same interfaces as the ur_rtde / EPick / Kinect
+drivers and act on one PyBullet world (:class:`~csar_torchrl.envs.sim.world.PyBulletWorld`, with
+the UR5 model of :mod:`csar_torchrl.envs.sim` moved kinematically). The environment sees only
+what a real cell would give it:
+
+* 6.5 cm cubes (the paper's real cubes);
+* a 1280x720 RGB-D camera (default) with lens distortion ``(k1, k2, p1, p2, k3)`` — the env gets
+  the true intrinsics/distortion, like a factory calibration, and must undistort;
+* Kinect-like depth: noise growing with distance, 1 mm quantisation, missing pixels (random and
+  at depth edges), 0 = invalid;
+* extrinsics known only up to a calibration error (a few mm, about 1 degree): the env projects
+  with :attr:`SimulatedHardware.calibration`, the camera renders from the true pose;
+* a colour response and lighting shift (per-channel gain/offset, a lighting gradient, per-frame
+  brightness flicker);
+* a stricter suction seal than the sim's and occasional seal failures;
+* protective stops when the tool is driven too deep into something (and optionally at random);
+* no ground truth at all reaches the env: rewards are binary, object counts are the backend's
+  own bookkeeping.
+
+:class:`RealityGap` holds every number; ``RealityGap(scale=s)`` multiplies all gap magnitudes by
+``s`` (0 = no gap besides the cube size, 1 = default, 2 = twice as hard) so ablations can vary
+one knob.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from csar_torchrl.envs.camera import CameraIntrinsics, CameraPose, PinholeCamera
+from csar_torchrl.envs.heightmap import Workspace
+from csar_torchrl.envs.objects import make_object_specs
+from csar_torchrl.envs.real.calibration import CameraCalibration
+from csar_torchrl.envs.real.interfaces import (
+    GripperDriver,
+    GripperError,
+    HardwareSet,
+    ProtectiveStopError,
+    RGBDCamera,
+    RGBDFrame,
+)
+from csar_torchrl.envs.real.kinematic_arm import KinematicArm
+from csar_torchrl.envs.real.lens import distort_image
+from csar_torchrl.envs.real.transforms import rotvec_to_matrix, top_down_pose
+from csar_torchrl.envs.sim.robot import UR5
+from csar_torchrl.envs.sim.suction import SealCheck
+from csar_torchrl.envs.sim.ur5_urdf import CUP_LENGTH
+from csar_torchrl.envs.sim.world import PyBulletWorld
+
+__all__ = [
+    "RealityGap",
+    "SimulatedHardware",
+    "SimulatedArm",
+    "SimulatedSuctionGripper",
+    "SimulatedRGBDCamera",
+]
+
+
+@dataclass(frozen=True)
+class RealityGap:
+    """The reality gap of the simulated hardware; magnitudes are multiplied by ``scale``.
+
+    Args:
+        scale: one knob for ablations (0 = none, 1 = default).
+        distortion: lens ``(k1, k2, p1, p2, k3)`` at scale 1.
+        depth_noise_base, depth_noise_quadratic: depth noise sigma ``a + b z^2`` (metres).
+        depth_quantization: depth step (metres; Kinect: 1 mm). Not scaled.
+        missing_fraction: fraction of depth pixels randomly invalid.
+        edge_threshold: depth jump (metres) between neighbours that invalidates a pixel
+            (Kinect-like edge / multipath dropout), active when ``scale > 0``.
+        extrinsic_translation_error: calibration position error (metres).
+        extrinsic_rotation_error_deg: calibration rotation error (degrees).
+        color_gain_std, color_offset_std: per-channel colour response.
+        lighting_gradient: amplitude of a linear lighting gradient across the image.
+        brightness_jitter: per-frame brightness flicker (relative std).
+        seal_strictness: 0 = the sim's :class:`SealCheck`, 1 = the strict real seal.
+        seal_failure_prob: probability that a good seal still fails (leak, dust).
+        protective_stop_prob: probability of a spurious protective stop per descent.
+        cup_compliance: how far (metres) the tool may be driven past first contact before the
+            robot protective-stops (bellows cup travel). Not scaled.
+    """
+
+    scale: float = 1.0
+    distortion: tuple[float, float, float, float, float] = (0.12, -0.09, 0.0012, -0.0009, 0.02)
+    depth_noise_base: float = 0.0012
+    depth_noise_quadratic: float = 0.0015
+    depth_quantization: float = 0.001
+    missing_fraction: float = 0.02
+    edge_threshold: float = 0.02
+    extrinsic_translation_error: float = 0.004
+    extrinsic_rotation_error_deg: float = 1.0
+    color_gain_std: float = 0.08
+    color_offset_std: float = 8.0
+    lighting_gradient: float = 0.15
+    brightness_jitter: float = 0.03
+    seal_strictness: float = 1.0
+    seal_failure_prob: float = 0.03
+    protective_stop_prob: float = 0.0
+    cup_compliance: float = 0.02
+
+    def __post_init__(self):
+        if self.scale < 0:
+            raise ValueError(f"RealityGap.scale must be >= 0, got {self.scale}.")
+
+    def s(self, value: float) -> float:
+        """``value`` scaled by the gap size."""
+        return float(value) * float(self.scale)
+
+    def seal_check(self) -> SealCheck:
+        """The seal rule: interpolates the sim's defaults towards a strict real cup."""
+        sim = SealCheck()
+        t = min(max(self.s(self.seal_strictness), 0.0), 1.5)
+        return replace(
+            sim,
+            max_normal_angle_deg=max(5.0, sim.max_normal_angle_deg + t * (12.0 - 20.0)),
+            rim_radius=sim.rim_radius + t * (0.013 - sim.rim_radius),
+            flatness_tolerance=max(0.0005, sim.flatness_tolerance + t * (0.0015 - 0.003)),
+        )
+
+
+class _Cell:
+    """The physical cell: PyBullet world, kinematic UR5 model, the gap's random draws."""
+
+    def __init__(self, workspace: Workspace, gap: RealityGap, *, num_objects: int,
+                 object_size: float, seed: int):
+        self.workspace = workspace
+        self.gap = gap
+        self.rng = np.random.default_rng(seed)
+        self.world = PyBulletWorld(workspace)
+        specs = make_object_specs("cubes", num_objects, self.rng, size=object_size)
+        self.world.build(specs)
+        self.robot = UR5(self.world, motion="kinematic")
+        self.seal = gap.seal_check()
+        self.object_size = float(object_size)
+        self.scatter_objects()
+
+    def scatter_objects(self) -> None:
+        """The operator's initial layout: objects at random, not touching (restarts the layout
+        when random sequential placement gets stuck)."""
+        ws = self.workspace
+        (x0, x1), (y0, y1), _ = ws.bounds
+        r = self.object_size * math.sqrt(2) / 2
+        for _ in range(100):
+            placed: list[tuple[float, float]] = []
+            for _ in self.world.object_ids:
+                for _ in range(300):
+                    x = self.rng.uniform(x0 + r + 0.01, x1 - r - 0.01)
+                    y = self.rng.uniform(y0 + r + 0.01, y1 - r - 0.01)
+                    if all(math.hypot(x - px, y - py) >= 2 * r + 0.005 for px, py in placed):
+                        placed.append((x, y))
+                        break
+                else:
+                    break
+            if len(placed) == len(self.world.object_ids):
+                break
+        else:
+            raise ValueError(
+                f"SimulatedHardware: cannot lay out {len(self.world.object_ids)} cubes of "
+                f"{self.object_size} m in the workspace; use fewer or smaller cubes."
+            )
+        for body, (x, y) in zip(self.world.object_ids, placed, strict=True):
+            self.world.place_object(body, x, y, float(self.rng.uniform(-math.pi, math.pi)))
+
+    def surface_height(self, xy, *, top: float, bottom: float) -> float:
+        return self.seal.contact_height(self.world, np.array([xy[0], xy[1], 0.0]), top=top,
+                                        bottom=bottom)
+
+    def tip_contact_height(self, xy, *, top: float, bottom: float) -> float:
+        """Lowest tip height before the cup (or the object it holds) touches the scene."""
+        body = self.robot.attached
+        if body is None:
+            return self.surface_height(xy, top=top, bottom=bottom)
+        held = self.world.object_specs[body].height
+        below = self.surface_height(xy, top=top - held - 0.002, bottom=bottom - held)
+        return below + held
+
+    def move_model(self, xyz) -> None:
+        """Put the UR5 model's cup tip at ``xyz`` (kinematic)."""
+        self.robot.move_to(np.asarray(xyz, dtype=np.float64))
+        tip, _ = self.robot.tip_pose()
+        if np.linalg.norm(tip - xyz) > 0.003:
+            self.robot.move_linear(np.asarray(xyz, dtype=np.float64))
+
+
+class SimulatedArm(KinematicArm):
+    """A kinematic UR5 that drives the PyBullet model and protective-stops on hard contact.
+
+    A descending linear move is checked against the highest surface under the cup: up to
+    ``cup_compliance`` past first contact the cup compresses and the move completes; deeper,
+    the arm stops at contact and raises :class:`ProtectiveStopError` (as a UR does when its
+    force limit trips). ``protective_stop_prob`` adds spurious stops.
+    """
+
+    def __init__(self, cell: _Cell):
+        self.cell = cell
+        home = top_down_pose(*cell.robot.home_position)
+        super().__init__(home_pose=home, tcp_offset=(0, 0, CUP_LENGTH, 0, 0, 0),
+                         contact_check=self._contact)
+        cell.move_model(self.home_pose[:3])
+
+    def _contact(self, start, target):
+        if target[2] >= start[2] - 1e-6:
+            return target
+        gap = self.cell.gap
+        contact = self.cell.tip_contact_height(target[:2], top=start[2],
+                                               bottom=target[2] - 0.05)
+        if gap.protective_stop_prob > 0 and self.cell.rng.random() < gap.s(
+                gap.protective_stop_prob):
+            stopped = target.copy()
+            stopped[2] = max(contact, target[2])
+            self._pose = stopped
+            self.cell.move_model(stopped[:3])
+            raise ProtectiveStopError("simulated spurious protective stop during descent.")
+        if contact - target[2] > gap.cup_compliance:
+            stopped = target.copy()
+            stopped[2] = contact
+            self._pose = stopped
+            self.cell.move_model(stopped[:3])
+            raise ProtectiveStopError(
+                f"protective stop: tool driven {1000 * (contact - target[2]):.0f} mm past "
+                f"contact (limit {1000 * gap.cup_compliance:.0f} mm)."
+            )
+        return target
+
+    def move_linear(self, pose, *, speed, acceleration, timeout=None) -> None:
+        super().move_linear(pose, speed=speed, acceleration=acceleration, timeout=timeout)
+        tip = self._pose[:3].copy()
+        contact = self.cell.tip_contact_height(tip[:2], top=tip[2] + 0.1, bottom=tip[2] - 0.05)
+        tip[2] = max(tip[2], contact - 0.001)  # a compressed cup rests on the surface
+        self.cell.move_model(tip)
+
+    def move_joint(self, q, *, speed, acceleration, timeout=None) -> None:
+        super().move_joint(q, speed=speed, acceleration=acceleration, timeout=timeout)
+        self.cell.move_model(self._pose[:3])
+
+    def close(self) -> None:
+        """Switching the arm off ends the simulated cell (disconnects the physics client)."""
+        self.cell.world.close()
+
+
+class SimulatedSuctionGripper(GripperDriver):
+    """Suction on the PyBullet model with the gap's stricter seal and random seal failures."""
+
+    def __init__(self, cell: _Cell):
+        self.cell = cell
+        self.active = False
+
+    def activate(self, *, timeout: float = 5.0) -> None:
+        self.active = True
+
+    def grip(self, *, timeout: float = 2.0) -> bool:
+        if not self.active:
+            raise GripperError("simulated gripper not activated; call activate() first.")
+        cell = self.cell
+        if cell.robot.attached is not None:
+            return True
+        tip, _ = cell.robot.tip_pose()
+        result = cell.seal.check(cell.world, cell.robot.robot_id, cell.robot.CUP_LINK, tip,
+                                 list(cell.world.object_ids))
+        if not result.sealed:
+            return False
+        if cell.rng.random() < cell.gap.s(cell.gap.seal_failure_prob):
+            return False
+        cell.robot.attach(result.body)
+        return True
+
+    def release(self, *, timeout: float = 2.0) -> None:
+        cell = self.cell
+        body = cell.robot.attached
+        if body is None:
+            return
+        cell.robot.release()
+        pos, orn = cell.world.client.getBasePositionAndOrientation(body)
+        yaw = cell.world.client.getEulerFromQuaternion(orn)[2]
+        cell.world.place_object(body, pos[0], pos[1], yaw)  # falls flat onto the table
+
+    def object_detected(self) -> bool:
+        return self.cell.robot.attached is not None
+
+
+class SimulatedRGBDCamera(RGBDCamera):
+    """TinyRenderer RGB-D at the true camera pose, then the gap's lens, colour and depth
+    artefacts."""
+
+    def __init__(self, cell: _Cell, camera: PinholeCamera):
+        self.cell = cell
+        self.true_camera = camera
+        gap = cell.gap
+        rng = cell.rng
+        self._distortion = np.asarray([gap.s(v) for v in gap.distortion], dtype=np.float64)
+        self.gain = 1.0 + rng.normal(0.0, gap.s(gap.color_gain_std), 3)
+        self.offset = rng.normal(0.0, gap.s(gap.color_offset_std), 3)
+        k = camera.intrinsics
+        v, u = np.indices((k.height, k.width), dtype=np.float32)
+        ang = rng.uniform(0, 2 * math.pi)
+        ramp = (np.cos(ang) * (u / k.width - 0.5) + np.sin(ang) * (v / k.height - 0.5))
+        self.lighting = (1.0 + gap.s(gap.lighting_gradient) * ramp)[..., None].astype(np.float32)
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        return self.true_camera.intrinsics
+
+    @property
+    def distortion(self) -> np.ndarray:
+        return self._distortion
+
+    def capture(self) -> RGBDFrame:
+        gap, rng = self.cell.gap, self.cell.rng
+        rgb, depth = self.cell.world.render_pinhole(self.true_camera)
+        k = self.intrinsics
+        if gap.scale > 0:
+            bright = 1.0 + rng.normal(0.0, gap.s(gap.brightness_jitter))
+            col = rgb.astype(np.float32) * (self.gain * bright) * self.lighting + self.offset
+            rgb = np.clip(col, 0, 255).astype(np.uint8)
+            valid = depth > 0
+            sigma = gap.s(gap.depth_noise_base) + gap.s(gap.depth_noise_quadratic) * depth**2
+            depth = depth + rng.standard_normal(depth.shape, dtype=np.float32) * sigma
+            # edge dropout: a large jump to a neighbour invalidates the pixel
+            jump = np.zeros_like(valid)
+            dx = np.abs(np.diff(depth, axis=1)) > gap.edge_threshold
+            dy = np.abs(np.diff(depth, axis=0)) > gap.edge_threshold
+            jump[:, 1:] |= dx
+            jump[1:, :] |= dy
+            missing = rng.random(depth.shape) < gap.s(gap.missing_fraction)
+            depth = np.where(valid & ~jump & ~missing, depth, 0.0)
+        if gap.depth_quantization > 0:
+            depth = np.round(depth / gap.depth_quantization) * gap.depth_quantization
+        rgb = distort_image(rgb, k.matrix, self._distortion)
+        depth = distort_image(depth.astype(np.float32), k.matrix, self._distortion, depth=True)
+        return RGBDFrame(rgb, depth.astype(np.float32), k, self._distortion)
+
+
+class SimulatedHardware:
+    """A simulated UR5 cell: arm, suction gripper, RGB-D camera and an imperfect calibration.
+
+    Args:
+        workspace: the heightmap grid (robot base frame, ``z_min`` = table).
+
+    Keyword Args:
+        reality_gap: a :class:`RealityGap` or its ``scale`` as a float.
+        num_objects: cubes on the table.
+        object_size: cube side (default 0.065 m, the paper's real cubes).
+        camera_resolution: ``(width, height)`` (default 1280x720).
+        camera_height: camera above the table (metres); ``fov_y_deg`` its vertical field of view.
+        seed: all random draws (layout, gap, noise).
+
+    Attributes:
+        arm, gripper, camera: the drivers. ``calibration``: what a calibration procedure would
+        have measured (true extrinsic + error). ``T_base_camera_true``: the truth (for tests).
+
+    Examples:
+        >>> from csar_torchrl.envs.heightmap import Workspace
+        >>> ws = Workspace.centered((0.45, 0.0), size=0.448, resolution=0.007)
+        >>> hw = SimulatedHardware(ws, camera_resolution=(320, 180), num_objects=3)
+        >>> hw.camera.capture().color.shape
+        (180, 320, 3)
+        >>> hw.close()
+    """
+
+    def __init__(
+        self,
+        workspace: Workspace,
+        *,
+        reality_gap: RealityGap | float = 1.0,
+        num_objects: int = 10,
+        object_size: float = 0.065,
+        camera_resolution: tuple[int, int] = (1280, 720),
+        camera_height: float = 0.70,
+        fov_y_deg: float = 59.0,
+        seed: int = 0,
+    ):
+        gap = reality_gap if isinstance(reality_gap, RealityGap) else RealityGap(
+            scale=float(reality_gap))
+        self.gap = gap
+        self.workspace = workspace
+        self.cell = _Cell(workspace, gap, num_objects=num_objects, object_size=object_size,
+                          seed=seed)
+        rng = self.cell.rng
+        cx, cy = workspace.center
+        w, h = camera_resolution
+        # mounted a little off-centre and tilted, as a real camera on a frame would be
+        eye = (cx - 0.06, cy + 0.03, workspace.table_z + camera_height)
+        pose = CameraPose.look_at(eye, (cx, cy, workspace.table_z), up=(1.0, 0.0, 0.0))
+        camera = PinholeCamera(CameraIntrinsics.from_fov(w, h, fov_y_deg=fov_y_deg), pose,
+                               near=0.2, far=2.5)
+        self.T_base_camera_true = pose.matrix
+        self.arm = SimulatedArm(self.cell)
+        self.gripper = SimulatedSuctionGripper(self.cell)
+        self.camera = SimulatedRGBDCamera(self.cell, camera)
+        # calibration error: a random translation of the given norm and rotation of the given
+        # angle, applied in the camera frame
+        dt = rng.normal(size=3)
+        dt *= gap.s(gap.extrinsic_translation_error) / max(np.linalg.norm(dt), 1e-12)
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        dr = rotvec_to_matrix(axis * math.radians(gap.s(gap.extrinsic_rotation_error_deg)))
+        err = np.eye(4)
+        err[:3, :3], err[:3, 3] = dr, dt
+        self.calibration = CameraCalibration(
+            self.T_base_camera_true @ err, camera.intrinsics, self.camera.distortion,
+            method="simulated", meta={"reality_gap": gap.scale},
+        )
+
+    @property
+    def home_pose(self) -> np.ndarray:
+        """The arm's home (outside the camera's view of the workspace)."""
+        return self.arm.home_pose.copy()
+
+    def hardware_set(self) -> HardwareSet:
+        """The drivers, calibration, home and bin as :class:`RealUR5Env` takes them."""
+        n = len(self.cell.world.object_ids)
+        return HardwareSet(self.arm, self.gripper, self.camera, self.calibration,
+                           home_pose=self.home_pose, bin_slots=self.bin_slots(n), num_objects=n)
+
+    def bin_slots(self, n: int) -> list[tuple[float, float]]:
+        """Places beside the workspace (``-y`` side) where picked cubes are put down."""
+        (x0, _), (y0, _), _ = self.workspace.bounds
+        pitch = self.cell.object_size + 0.02
+        return [(x0 + 0.05 + pitch * (k % 5), y0 - 0.07 - pitch * (k // 5)) for k in range(n)]
+
+    def true_object_positions(self) -> list[np.ndarray]:
+        """Ground truth, for tests and diagnostics only (the env never reads it)."""
+        return [self.cell.world.object_position(b) for b in self.cell.world.object_ids]
+
+    def close(self) -> None:
+        self.cell.world.close()
+

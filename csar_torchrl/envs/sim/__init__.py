@@ -1,0 +1,16 @@
+"""PyBullet world for the simulated UR5 suction robot: scene, UR5 model, seal check, backend."""
+
+from csar_torchrl.envs.sim.backend import CAMERA_MODES, PyBulletBackend
+from csar_torchrl.envs.sim.robot import MOTION_MODES, UR5
+from csar_torchrl.envs.sim.suction import SealCheck, SealResult
+from csar_torchrl.envs.sim.world import PyBulletWorld
+
+__all__ = [
+    "CAMERA_MODES",
+    "MOTION_MODES",
+    "PyBulletBackend",
+    "PyBulletWorld",
+    "SealCheck",
+    "SealResult",
+    "UR5",
+]

@@ -1,0 +1,227 @@
+"""The PyBullet backend of :class:`~csar_torchrl.envs.suction_env.SuctionPickEnv`.
+
+The suction primitive (:meth:`PyBulletBackend.pick`), step by step:
+
+1. move above the suction point (``approach_height`` over it), tool pointing down;
+2. descend until the cup touches something (physics: contact reported by the solver;
+   kinematic: the highest surface under the cup disc, found by ray casts), at most
+   ``search_depth`` below the heightmap's z;
+3. seal check (:class:`~csar_torchrl.envs.sim.suction.SealCheck`); on a seal attach the object;
+4. lift by ``lift_height``; success only if the object rose by at least ``min_rise``;
+5. carry a picked object to the drop location outside the workspace and release it;
+6. return home.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from csar_torchrl.envs.camera import PinholeCamera
+from csar_torchrl.envs.heightmap import Workspace, check_camera_sees_workspace
+from csar_torchrl.envs.objects import make_object_specs
+from csar_torchrl.envs.sim.robot import UR5
+from csar_torchrl.envs.sim.suction import SealCheck
+from csar_torchrl.envs.sim.world import PyBulletWorld
+from csar_torchrl.envs.suction_env import Heightmaps, PickOutcome, SuctionBackend
+
+__all__ = ["PyBulletBackend", "CAMERA_MODES"]
+
+CAMERA_MODES = ("pinhole", "orthographic")
+
+
+class PyBulletBackend(SuctionBackend):
+    """Simulated UR5 + suction cup + objects + RGB-D camera in PyBullet.
+
+    Args:
+        workspace: the heightmap grid and table height.
+
+    Keyword Args:
+        object_set: ``"cubes"``, ``"cylinders"`` or ``"novel"``.
+        num_objects: objects per episode.
+        object_size: cube side (metres) for ``"cubes"``.
+        camera: ``"pinhole"`` (render RGB-D, project with :mod:`~csar_torchrl.envs.heightmap`)
+            or ``"orthographic"`` (render the heightmap directly).
+        pinhole_camera: the :class:`~csar_torchrl.envs.camera.PinholeCamera`; default 640x480
+            top-down, 0.6 m above the workspace centre.
+        motion: ``"physics"`` or ``"kinematic"``.
+        seal: the :class:`~csar_torchrl.envs.sim.suction.SealCheck` parameters.
+        approach_height, search_depth, lift_height, min_rise: primitive distances (metres).
+        max_motion_steps: physics-step budget per move.
+        descent_speed: tool speed while descending to contact (m/s).
+        placement_margin: minimum gap between objects and to the workspace edge (metres).
+        seed: initial seed.
+    """
+
+    def __init__(
+        self,
+        workspace: Workspace,
+        *,
+        object_set: str = "cubes",
+        num_objects: int = 10,
+        object_size: float = 0.05,
+        camera: str = "pinhole",
+        pinhole_camera: PinholeCamera | None = None,
+        motion: str = "physics",
+        seal: SealCheck | None = None,
+        approach_height: float = 0.10,
+        search_depth: float = 0.03,
+        lift_height: float = 0.15,
+        min_rise: float = 0.05,
+        max_motion_steps: int = 1200,
+        descent_speed: float = 0.2,
+        placement_margin: float = 0.01,
+        seed: int = 0,
+    ) -> None:
+        if camera not in CAMERA_MODES:
+            raise ValueError(f"Unknown camera {camera!r}; choose 'pinhole' or 'orthographic'.")
+        self.workspace = workspace
+        self.object_set = object_set
+        self.num_objects = int(num_objects)
+        self.object_size = float(object_size)
+        make_object_specs(object_set, self.num_objects, np.random.default_rng(0),
+                          size=self.object_size)  # validates the set name / size early
+        self.camera_mode = camera
+        self.pinhole_camera = pinhole_camera or PinholeCamera.top_down(
+            center=workspace.center, height=workspace.table_z + 0.6
+        )
+        if camera == "pinhole":
+            check_camera_sees_workspace(self.pinhole_camera, workspace)
+        self.seal = seal or SealCheck()
+        self.approach_height = float(approach_height)
+        self.search_depth = float(search_depth)
+        self.lift_height = float(lift_height)
+        self.min_rise = float(min_rise)
+        self.descent_speed = float(descent_speed)
+        self.placement_margin = float(placement_margin)
+        self.world = PyBulletWorld(workspace)
+        self.robot = UR5(self.world, motion=motion, max_steps=max_motion_steps)
+        (x0, x1), (y0, _), (z0, _) = workspace.bounds
+        self.drop_position = (0.5 * (x0 + x1), y0 - 0.12, z0 + 0.2)
+        self._rng = np.random.default_rng(seed)
+        self._dropped = 0
+        try:
+            self._check_reach()
+        except ValueError:
+            self.world.close()
+            raise
+
+    # ------------------------------------------------------------------ backend API
+    def seed(self, seed: int) -> None:
+        self._rng = np.random.default_rng(int(seed))
+
+    def reset_scene(self) -> None:
+        specs = make_object_specs(self.object_set, self.num_objects, self._rng,
+                                  size=self.object_size)
+        self.world.build(specs)
+        self.robot.reset()
+        self._dropped = 0
+        radii = [s.footprint_radius for s in specs]
+        (x0, x1), (y0, y1), _ = self.workspace.bounds
+        placed: list[tuple[float, float, float]] = []
+        for body, r in zip(self.world.object_ids, radii, strict=True):
+            lo_x, hi_x = x0 + r + self.placement_margin, x1 - r - self.placement_margin
+            lo_y, hi_y = y0 + r + self.placement_margin, y1 - r - self.placement_margin
+            if lo_x >= hi_x or lo_y >= hi_y:
+                raise ValueError(
+                    f"An object of footprint radius {r:.3f} m does not fit the "
+                    f"{self.workspace.size[0]:.3f} m workspace; use smaller objects or a "
+                    "larger workspace."
+                )
+            for _ in range(2000):
+                x, y = self._rng.uniform(lo_x, hi_x), self._rng.uniform(lo_y, hi_y)
+                if all(math.hypot(x - px, y - py) >= r + pr + self.placement_margin
+                       for px, py, pr in placed):
+                    break
+            else:
+                raise ValueError(
+                    f"Could not place {self.num_objects} objects without overlap in the "
+                    f"workspace; lower num_objects (or the object size)."
+                )
+            placed.append((x, y, r))
+            self.world.place_object(body, x, y, float(self._rng.uniform(-math.pi, math.pi)))
+        self.world.step(5 if self.robot.motion == "physics" else 1)
+
+    def observe(self) -> Heightmaps:
+        if self.camera_mode == "orthographic":
+            color, depth = self.world.orthographic_heightmaps()
+        else:
+            color, depth = self.world.pinhole_heightmaps(self.pinhole_camera)
+        return Heightmaps(color, depth)
+
+    def object_count(self) -> int:
+        return len(self.world.objects_in_workspace())
+
+    def close(self) -> None:
+        self.world.close()
+
+    # ------------------------------------------------------------------ the suction primitive
+    def pick(self, pixel: tuple[int, int], position: np.ndarray) -> PickOutcome:
+        robot, world, seal = self.robot, self.world, self.seal
+        steps0 = world.physics_steps
+        position = np.asarray(position, dtype=np.float64)
+        x, y, z = position
+        above = np.array([x, y, z + self.approach_height])
+        info: dict = {"pixel": tuple(int(v) for v in pixel)}
+        if not robot.move_to(above).reached:
+            robot.go_home()
+            return PickOutcome(False, info={**info, "reason": "approach failed"})
+        bottom = z - self.search_depth
+        if robot.motion == "kinematic":
+            contact_z = seal.contact_height(world, position, top=above[2], bottom=bottom)
+            # Press 1 mm in so that the cup is in contact, as after a physical descent.
+            robot.move_linear([x, y, max(contact_z - 0.001, bottom)])
+        else:
+            robot.move_linear([x, y, bottom], speed=self.descent_speed, stop_on_contact=True)
+        tip, _ = robot.tip_pose()
+        objects = world.objects_in_workspace()
+        result = seal.check(world, robot.robot_id, robot.CUP_LINK, tip, objects)
+        info.update(seal=result.reason, normal_angle_deg=result.normal_angle_deg)
+        if not result.sealed:
+            robot.move_linear(above)
+            robot.go_home()
+            info["physics_steps"] = world.physics_steps - steps0
+            return PickOutcome(False, info=info)
+        body = result.body
+        start = world.object_position(body)
+        distance = float(math.hypot(start[0] - x, start[1] - y))
+        robot.attach(body)
+        robot.move_linear(tip + np.array([0.0, 0.0, self.lift_height]))
+        rise = float(world.object_position(body)[2] - start[2])
+        success = rise >= self.min_rise
+        info["rise"] = rise
+        if success:
+            robot.move_to(self.drop_position)
+            robot.release()
+            self._park(body)
+        else:
+            robot.release()
+        robot.go_home()
+        info["physics_steps"] = world.physics_steps - steps0
+        return PickOutcome(success, distance=distance, object_id=int(body), info=info)
+
+    def _park(self, body: int) -> None:
+        """Lay a dropped object in the bin area outside the workspace (slot grid)."""
+        (x0, _), (y0, _), _ = self.workspace.bounds
+        k = self._dropped
+        self._dropped += 1
+        self.world.place_object(body, x0 + 0.04 + 0.08 * (k % 6), y0 - 0.08 - 0.08 * (k // 6),
+                                0.0)
+        if self.robot.motion == "physics":
+            self.world.step(2)
+
+    def _check_reach(self) -> None:
+        """Every workspace corner must be reachable with the tool pointing down."""
+        for corner in self.workspace.corners(self.workspace.table_z + 0.02):
+            q = self.robot.ik(corner, seed=self.robot._seed_towards(corner))
+            self.robot._set_joints(q)
+            pos, _ = self.robot.tip_pose()
+            err = float(np.linalg.norm(pos - corner))
+            self.robot._set_joints(self.robot.home)
+            if err > 0.01:
+                raise ValueError(
+                    f"The UR5 at {self.world.robot_base} cannot reach workspace corner "
+                    f"{corner.round(3).tolist()} (IK error {err:.3f} m); move the workspace "
+                    "closer to the robot base."
+                )

@@ -1,0 +1,128 @@
+"""``SimUR5Env``: the simulated UR5 suction environment (the shared env over PyBullet)."""
+
+from __future__ import annotations
+
+import torch
+
+from csar_torchrl.envs.camera import PinholeCamera
+from csar_torchrl.envs.heightmap import Workspace
+from csar_torchrl.envs.rewards import RewardFn
+from csar_torchrl.envs.sim.backend import PyBulletBackend
+from csar_torchrl.envs.sim.suction import SealCheck
+from csar_torchrl.envs.suction_env import SuctionPickEnv
+
+__all__ = ["SimUR5Env", "PAPER_WORKSPACE_SIZE", "DEFAULT_WORKSPACE_CENTER"]
+
+PAPER_WORKSPACE_SIZE = 0.448
+DEFAULT_WORKSPACE_CENTER = (0.45, 0.0)
+
+
+class SimUR5Env(SuctionPickEnv):
+    """Simulated UR5 suction pick-and-place (PyBullet) as a TorchRL environment.
+
+    ``SimUR5Env()`` is the paper's set-up: 224x224 heightmaps at 0.002 m/px over a 0.448 m
+    workspace, 10 cubes of 5 cm, a 640x480 pinhole RGB-D camera, physics motion, graded reward.
+
+    Keyword Args:
+        heightmap_size: heightmap side ``H = W`` in pixels.
+        heightmap_resolution: metres per pixel; ``heightmap_size * heightmap_resolution`` must
+            equal ``workspace_size``.
+        workspace_size: side of the square workspace (metres), default 0.448.
+        workspace_center: ``(x, y)`` of the workspace centre in the robot base frame.
+        table_height: z of the table surface.
+        object_set: ``"cubes"``, ``"cylinders"`` or ``"novel"``.
+        num_objects: objects per episode (default 10).
+        object_size: cube side (metres), default 0.05 (the paper's real cubes: 0.065).
+        camera: ``"pinhole"`` (640x480 RGB-D + projection) or ``"orthographic"`` (fast:
+            renders the heightmap directly).
+        pinhole_camera: a :class:`~csar_torchrl.envs.camera.PinholeCamera` overriding the
+            default top-down camera 0.6 m above the workspace centre.
+        motion: ``"physics"`` (joint position control, counted in physics steps) or
+            ``"kinematic"`` (fast: joint states set along the path).
+        seal: :class:`~csar_torchrl.envs.sim.suction.SealCheck` parameters.
+        max_motion_steps: physics-step budget of one arm move.
+        reward: ``"graded"`` (default), ``"binary"`` or a callable ``(success, distance)``.
+        max_steps: picks per episode before truncation (default 30; ``None``: no limit).
+        max_consecutive_failures: failed picks in a row before truncation (default 10).
+        empty_threshold: terminate when fewer objects remain (default 1: empty workspace).
+        action_mask: also emit ``"action_mask"``.
+        seed: initial seed of the scene generator.
+        device: torch device of the tensors.
+
+    Examples:
+        >>> from csar_torchrl.envs import SimUR5Env
+        >>> env = SimUR5Env(heightmap_size=64, heightmap_resolution=0.007,
+        ...                 camera="orthographic", motion="kinematic")
+        >>> td = env.reset()
+        >>> td["depth_heightmap"].shape, td["color_heightmap"].dtype
+        (torch.Size([1, 64, 64]), torch.uint8)
+        >>> center = env.workspace.world_to_pixel(*env.object_positions()[0][:2])
+        >>> td["action"] = torch.tensor(int(center[0]) * 64 + int(center[1]))
+        >>> bool(env.step(td)["next", "suction_success"])
+        True
+        >>> env.close()
+    """
+
+    def __init__(
+        self,
+        *,
+        heightmap_size: int = 224,
+        heightmap_resolution: float = 0.002,
+        workspace_size: float = PAPER_WORKSPACE_SIZE,
+        workspace_center: tuple[float, float] = DEFAULT_WORKSPACE_CENTER,
+        table_height: float = 0.0,
+        object_set: str = "cubes",
+        num_objects: int = 10,
+        object_size: float = 0.05,
+        camera: str = "pinhole",
+        pinhole_camera: PinholeCamera | None = None,
+        motion: str = "physics",
+        seal: SealCheck | None = None,
+        max_motion_steps: int = 1200,
+        reward: str | RewardFn = "graded",
+        max_steps: int | None = 30,
+        max_consecutive_failures: int | None = 10,
+        empty_threshold: int = 1,
+        action_mask: bool = False,
+        seed: int = 0,
+        device: torch.device | str | None = "cpu",
+    ) -> None:
+        if int(heightmap_size) != heightmap_size or heightmap_size < 8:
+            raise ValueError(f"heightmap_size must be an integer >= 8, got {heightmap_size}.")
+        n = workspace_size / heightmap_resolution
+        if abs(n - round(n)) > 1e-6 or round(n) != heightmap_size:
+            raise ValueError(
+                f"heightmap_size {heightmap_size} does not match the workspace: "
+                f"{workspace_size} m at {heightmap_resolution} m/px is {n:.3f} px; pass "
+                f"heightmap_resolution={workspace_size / heightmap_size:.6g} (or a "
+                "workspace_size equal to heightmap_size * heightmap_resolution)."
+            )
+        workspace = Workspace.centered(
+            workspace_center, size=workspace_size, resolution=heightmap_resolution,
+            z_min=table_height, z_max=table_height + 0.3,
+        )
+        workspace.check_size(int(heightmap_size))
+        backend = PyBulletBackend(
+            workspace, object_set=object_set, num_objects=num_objects,
+            object_size=object_size, camera=camera, pinhole_camera=pinhole_camera,
+            motion=motion, seal=seal, max_motion_steps=max_motion_steps, seed=seed,
+        )
+        self.config = dict(
+            heightmap_size=int(heightmap_size), heightmap_resolution=heightmap_resolution,
+            workspace_size=workspace_size, object_set=object_set, num_objects=num_objects,
+            object_size=object_size, camera=camera, motion=motion, seed=seed,
+        )
+        try:
+            super().__init__(
+                backend, reward=reward, max_steps=max_steps,
+                max_consecutive_failures=max_consecutive_failures,
+                empty_threshold=empty_threshold, action_mask=action_mask, device=device,
+            )
+        except Exception:
+            backend.close()
+            raise
+
+    def object_positions(self) -> list[tuple[float, float, float]]:
+        """World positions (bounding-box centres) of the objects inside the workspace."""
+        world = self.backend.world
+        return [tuple(world.object_position(b).tolist()) for b in world.objects_in_workspace()]

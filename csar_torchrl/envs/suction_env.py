@@ -1,0 +1,317 @@
+"""The suction pick-and-place environment shared by the simulator and the real robot.
+
+:class:`SuctionPickEnv` is a TorchRL :class:`~torchrl.envs.EnvBase` over a
+:class:`SuctionBackend`. The env owns everything that must be identical in sim and real: the
+specs and keys, action validation, pixel -> world conversion of the action, the reward and the
+episode logic. A backend owns the world: it resets the scene, renders heightmaps and executes
+one suction pick.
+
+Keys (unbatched env, ``batch_size=[]``):
+
+- ``"color_heightmap"`` uint8 ``[3, H, W]``; ``"depth_heightmap"`` float32 ``[1, H, W]``
+  (metres above the table); ``"object_count"`` int64 ``[1]``; ``"suction_success"`` bool
+  ``[1]``; optional ``"action_mask"`` bool ``[H*W]`` (cells higher than ``mask_min_height``).
+- ``"action"``: ``Categorical(H*W)``, scalar int64, row-major pixel ``i * W + j``.
+- ``"reward"`` float32 ``[1]``; ``"done"``/``"terminated"``/``"truncated"`` bool ``[1]``.
+
+Episodes: ``terminated`` when fewer than ``empty_threshold`` objects remain in the workspace
+(default 1: the workspace is empty); ``truncated`` after ``max_steps`` picks, after
+``max_consecutive_failures`` failed picks in a row, or when the backend asks for a reset
+(e.g. a protective stop). The next ``reset()`` repositions the objects.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from csar_torchrl.envs.heightmap import Workspace
+from csar_torchrl.envs.rewards import RewardFn, make_reward
+
+__all__ = ["Heightmaps", "PickOutcome", "SuctionBackend", "SuctionPickEnv"]
+
+
+@dataclass
+class Heightmaps:
+    """One observation: ``color`` uint8 ``[3, H, W]`` and ``depth`` float32 ``[1, H, W]``
+    (metres above the table, no NaN)."""
+
+    color: np.ndarray
+    depth: np.ndarray
+
+
+@dataclass
+class PickOutcome:
+    """What one suction pick did.
+
+    Attributes:
+        success: the object was sealed and really rose (``r_s`` in the paper).
+        distance: xy distance (metres) from the suction point to the centre of the object that
+            was picked; ``None`` when unknown (real robot) or nothing was picked.
+        object_id: backend-specific id of the picked object, or ``None``.
+        protective_stop: the robot stopped itself (real robot); the env truncates the episode.
+        needs_reset: the backend cannot continue this episode; the env truncates it.
+        info: free-form diagnostics (seal check result, physics steps used, ...).
+    """
+
+    success: bool
+    distance: float | None = None
+    object_id: int | None = None
+    protective_stop: bool = False
+    needs_reset: bool = False
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class SuctionBackend(abc.ABC):
+    """The world behind :class:`SuctionPickEnv`: a simulator or a real robot.
+
+    A backend is a plain Python object (no torch). It knows its :attr:`workspace`; the env
+    converts the action pixel to a world point with it and the last depth heightmap.
+
+    Implementations: :class:`csar_torchrl.envs.sim.PyBulletBackend` (simulation) and the
+    hardware backend in :mod:`csar_torchrl.envs.real`.
+    """
+
+    #: The heightmap grid; ``workspace.shape`` is the observation size.
+    workspace: Workspace
+
+    @abc.abstractmethod
+    def reset_scene(self) -> None:
+        """Reposition the objects for a new episode (random layout in sim; in real, whatever
+        brings objects back into the workspace)."""
+
+    @abc.abstractmethod
+    def observe(self) -> Heightmaps:
+        """Render/capture the current heightmaps."""
+
+    @abc.abstractmethod
+    def pick(self, pixel: tuple[int, int], position: np.ndarray) -> PickOutcome:
+        """Execute one suction pick.
+
+        Args:
+            pixel: the action cell ``(i, j)``.
+            position: the world ``[x, y, z]`` of the suction point: the cell centre at the
+                height the last depth heightmap shows there.
+
+        The backend moves above ``position``, descends until contact, checks the seal, lifts,
+        drops a picked object outside the workspace and returns home.
+        """
+
+    @abc.abstractmethod
+    def object_count(self) -> int:
+        """Number of objects currently inside the workspace."""
+
+    @abc.abstractmethod
+    def seed(self, seed: int) -> None:
+        """Seed every random choice of the backend (layouts, colours, noise)."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release resources (physics client, robot connection)."""
+
+
+class SuctionPickEnv(EnvBase):
+    """UR5 suction pick-and-place over heightmaps, as a TorchRL environment.
+
+    Args:
+        backend: the :class:`SuctionBackend` (sim or real) that executes picks.
+
+    Keyword Args:
+        reward: ``"graded"`` (sim), ``"binary"`` (real) or a callable
+            ``(success, distance) -> float`` (see :mod:`csar_torchrl.envs.rewards`).
+        max_steps: picks per episode before ``truncated`` (``None``: no limit).
+        max_consecutive_failures: failed picks in a row before ``truncated`` (``None``: no
+            limit).
+        empty_threshold: the episode terminates when fewer objects than this remain.
+        action_mask: also emit ``"action_mask"`` (cells higher than ``mask_min_height``; all
+            ``True`` if none is).
+        mask_min_height: height above the table (m) that counts as "object" for the mask.
+        device: torch device of the emitted tensors.
+
+    Examples:
+        >>> from csar_torchrl.envs import SimUR5Env
+        >>> env = SimUR5Env(heightmap_size=32, heightmap_resolution=0.014,
+        ...                 camera="orthographic", motion="kinematic", num_objects=3)
+        >>> td = env.reset()
+        >>> td = env.rand_step(td)
+        >>> td["next", "reward"].shape, td["next", "suction_success"].dtype
+        (torch.Size([1]), torch.bool)
+        >>> env.close()
+    """
+
+    def __init__(
+        self,
+        backend: SuctionBackend,
+        *,
+        reward: str | RewardFn = "graded",
+        max_steps: int | None = 30,
+        max_consecutive_failures: int | None = 10,
+        empty_threshold: int = 1,
+        action_mask: bool = False,
+        mask_min_height: float = 0.005,
+        device: torch.device | str | None = "cpu",
+    ) -> None:
+        super().__init__(device=device, batch_size=torch.Size([]))
+        for name, value in (
+            ("max_steps", max_steps),
+            ("max_consecutive_failures", max_consecutive_failures),
+        ):
+            if value is not None and int(value) < 1:
+                raise ValueError(f"{name} must be >= 1 or None (no limit), got {value}.")
+        if empty_threshold < 0:
+            raise ValueError(f"empty_threshold must be >= 0, got {empty_threshold}.")
+        self.backend = backend
+        self.workspace = backend.workspace
+        self.reward_fn = make_reward(reward)
+        self.max_steps = max_steps
+        self.max_consecutive_failures = max_consecutive_failures
+        self.empty_threshold = int(empty_threshold)
+        self.use_action_mask = bool(action_mask)
+        self.mask_min_height = float(mask_min_height)
+        self._step_count = 0
+        self._failures = 0
+        self._last: Heightmaps | None = None
+        self.last_outcome: PickOutcome | None = None
+        self._make_specs()
+
+    # ------------------------------------------------------------------ specs
+    @property
+    def heightmap_shape(self) -> tuple[int, int]:
+        return self.workspace.shape
+
+    def _make_specs(self) -> None:
+        h, w = self.workspace.shape
+        dev = self.device
+        obs = {
+            "color_heightmap": Bounded(
+                low=0, high=255, shape=(3, h, w), dtype=torch.uint8, device=dev
+            ),
+            "depth_heightmap": Bounded(
+                low=0.0, high=self.workspace.max_height, shape=(1, h, w), dtype=torch.float32,
+                device=dev,
+            ),
+            "object_count": Unbounded(shape=(1,), dtype=torch.int64, device=dev),
+            "suction_success": Categorical(2, shape=(1,), dtype=torch.bool, device=dev),
+        }
+        if self.use_action_mask:
+            obs["action_mask"] = Categorical(2, shape=(h * w,), dtype=torch.bool, device=dev)
+        self.observation_spec = Composite(obs, shape=())
+        self.action_spec = Categorical(h * w, shape=(), dtype=torch.int64, device=dev)
+        self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32, device=dev)
+        self.full_done_spec = Composite(
+            done=Categorical(2, shape=(1,), dtype=torch.bool, device=dev),
+            terminated=Categorical(2, shape=(1,), dtype=torch.bool, device=dev),
+            truncated=Categorical(2, shape=(1,), dtype=torch.bool, device=dev),
+            shape=(),
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _observation(self, maps: Heightmaps, success: bool) -> dict[str, torch.Tensor]:
+        h, w = self.workspace.shape
+        if maps.color.shape != (3, h, w) or maps.depth.shape != (1, h, w):
+            raise RuntimeError(
+                f"Backend returned heightmaps {maps.color.shape} / {maps.depth.shape}, expected "
+                f"(3, {h}, {w}) / (1, {h}, {w}); the backend and its workspace disagree."
+            )
+        dev = self.device
+        out = {
+            "color_heightmap": torch.as_tensor(
+                np.ascontiguousarray(maps.color, dtype=np.uint8), device=dev
+            ),
+            "depth_heightmap": torch.as_tensor(
+                np.nan_to_num(np.ascontiguousarray(maps.depth, dtype=np.float32)), device=dev
+            ),
+            "object_count": torch.tensor([self.backend.object_count()], dtype=torch.int64,
+                                         device=dev),
+            "suction_success": torch.tensor([bool(success)], device=dev),
+        }
+        if self.use_action_mask:
+            mask = torch.as_tensor(maps.depth.reshape(-1) > self.mask_min_height, device=dev)
+            if not bool(mask.any()):
+                mask = torch.ones_like(mask)
+            out["action_mask"] = mask
+        return out
+
+    def action_to_position(self, action: int) -> tuple[tuple[int, int], np.ndarray]:
+        """Validate a row-major action and return its cell and world suction point (z from the
+        last depth heightmap)."""
+        if self._last is None:
+            raise RuntimeError("Call reset() before step(): there is no heightmap to act on yet.")
+        i, j = self.workspace.index_to_pixel(action)
+        height = float(self._last.depth[0, i, j])
+        return (i, j), self.workspace.pixel_to_world(i, j, height)
+
+    # ------------------------------------------------------------------ EnvBase API
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        self.backend.reset_scene()
+        self._step_count = 0
+        self._failures = 0
+        self.last_outcome = None
+        self._last = self.backend.observe()
+        obs = self._observation(self._last, False)
+        false = torch.zeros(1, dtype=torch.bool, device=self.device)
+        return TensorDict(
+            {**obs, "done": false, "terminated": false.clone(), "truncated": false.clone()},
+            batch_size=(),
+            device=self.device,
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action")
+        if action.numel() != 1:
+            raise ValueError(
+                f"Expected one scalar action (row-major pixel index), got shape "
+                f"{tuple(action.shape)}; this env is unbatched, wrap it in ParallelEnv for more."
+            )
+        if action.is_floating_point() and float(action) != int(action):
+            raise ValueError(f"Action must be an integer pixel index, got {float(action)}.")
+        pixel, position = self.action_to_position(int(action))
+        outcome = self.backend.pick(pixel, position)
+        self.last_outcome = outcome
+        self._step_count += 1
+        self._failures = 0 if outcome.success else self._failures + 1
+        reward = self.reward_fn(bool(outcome.success), outcome.distance)
+        self._last = self.backend.observe()
+        obs = self._observation(self._last, outcome.success)
+        count = int(obs["object_count"])
+        terminated = count < self.empty_threshold
+        truncated = (not terminated) and (
+            (self.max_steps is not None and self._step_count >= self.max_steps)
+            or (
+                self.max_consecutive_failures is not None
+                and self._failures >= self.max_consecutive_failures
+            )
+            or outcome.protective_stop
+            or outcome.needs_reset
+        )
+        dev = self.device
+        return TensorDict(
+            {
+                **obs,
+                "reward": torch.tensor([reward], dtype=torch.float32, device=dev),
+                "done": torch.tensor([terminated or truncated], device=dev),
+                "terminated": torch.tensor([terminated], device=dev),
+                "truncated": torch.tensor([truncated], device=dev),
+            },
+            batch_size=(),
+            device=dev,
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is not None:
+            self.backend.seed(int(seed))
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        backend = getattr(self, "backend", None)
+        if backend is not None:
+            backend.close()
+        try:
+            super().close(raise_if_closed=raise_if_closed)
+        except TypeError:  # older signature
+            super().close()

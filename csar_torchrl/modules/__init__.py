@@ -1,0 +1,17 @@
+"""Suction Q-network and pixel-wise Q-value actors."""
+
+from csar_torchrl.modules.actor import (
+    QMapFlatten,
+    make_exploration_module,
+    make_policies,
+    make_q_actor,
+)
+from csar_torchrl.modules.suction_net import SuctionNet
+
+__all__ = [
+    "SuctionNet",
+    "QMapFlatten",
+    "make_q_actor",
+    "make_exploration_module",
+    "make_policies",
+]

@@ -1,0 +1,127 @@
+"""Q-value actor and epsilon-greedy exploration over a pixel action space."""
+
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictSequential
+from torch import nn
+from torchrl.data import Categorical
+from torchrl.modules import EGreedyModule, QValueActor
+
+__all__ = ["QMapFlatten", "make_q_actor", "make_exploration_module", "make_policies"]
+
+OBS_KEYS = ("color_heightmap", "depth_heightmap")
+ACTION_MASK_KEY = "action_mask"
+
+
+class QMapFlatten(nn.Module):
+    """Runs a Q-map network and flattens ``[*B, 1, H, W]`` to action values ``[*B, H*W]``.
+
+    The row-major flattening matches the env's action index ``i * W + j``.
+
+    Args:
+        net (nn.Module): a network ``(color, depth) -> Q map [*B, 1, H, W]``, e.g. SuctionNet.
+    """
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, color_heightmap: torch.Tensor, depth_heightmap: torch.Tensor) -> torch.Tensor:
+        return self.net(color_heightmap, depth_heightmap).flatten(-3)
+
+
+def _check_spec(action_spec: Categorical) -> Categorical:
+    if not isinstance(action_spec, Categorical):
+        raise ValueError(
+            f"action_spec must be a torchrl Categorical(H*W) spec (pixel index i*W + j), got "
+            f"{type(action_spec).__name__}; pass env.action_spec of a csar_torchrl env."
+        )
+    return action_spec.clone()
+
+
+def make_q_actor(
+    net: nn.Module, *, action_spec: Categorical, use_action_mask: bool = False
+) -> QValueActor:
+    """Wraps a Q-map network into a greedy TorchRL ``QValueActor`` over ``Categorical(H*W)``.
+
+    Reads ``"color_heightmap"`` and ``"depth_heightmap"`` (and ``"action_mask"`` when
+    ``use_action_mask``), writes ``"action_value"``, ``"chosen_action_value"`` and ``"action"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Categorical
+        >>> from csar_torchrl.modules import SuctionNet, make_q_actor
+        >>> actor = make_q_actor(SuctionNet("lite", heightmap_size=16),
+        ...                      action_spec=Categorical(256))
+        >>> td = TensorDict(color_heightmap=torch.zeros(3, 16, 16, dtype=torch.uint8),
+        ...                 depth_heightmap=torch.zeros(1, 16, 16))
+        >>> actor.eval()(td)["action"].shape
+        torch.Size([])
+    """
+    spec = _check_spec(action_spec)
+    return QValueActor(
+        QMapFlatten(net),
+        in_keys=list(OBS_KEYS),
+        spec=spec,
+        action_mask_key=ACTION_MASK_KEY if use_action_mask else None,
+    )
+
+
+def make_exploration_module(
+    *,
+    action_spec: Categorical,
+    eps_init: float = 0.5,
+    eps_end: float = 0.1,
+    annealing_num_steps: int = 270,
+    use_action_mask: bool = False,
+) -> EGreedyModule:
+    """TorchRL ``EGreedyModule``: epsilon anneals linearly from ``eps_init`` to ``eps_end``.
+
+    Each ``module.step()`` moves epsilon by ``(eps_init - eps_end) / annealing_num_steps``.
+    Random actions respect ``"action_mask"`` when ``use_action_mask``.
+    """
+    if not 0.0 <= eps_end <= eps_init <= 1.0:
+        raise ValueError(
+            f"need 0 <= eps_end <= eps_init <= 1, got eps_init={eps_init}, eps_end={eps_end}."
+        )
+    if annealing_num_steps < 1:
+        raise ValueError(f"annealing_num_steps must be >= 1, got {annealing_num_steps}.")
+    return EGreedyModule(
+        spec=_check_spec(action_spec),
+        eps_init=eps_init,
+        eps_end=eps_end,
+        annealing_num_steps=annealing_num_steps,
+        action_mask_key=ACTION_MASK_KEY if use_action_mask else None,
+    )
+
+
+def make_policies(
+    net: nn.Module,
+    *,
+    action_spec: Categorical,
+    eps_init: float = 0.5,
+    eps_end: float = 0.1,
+    annealing_num_steps: int = 270,
+    use_action_mask: bool = False,
+) -> tuple[QValueActor, TensorDictSequential, EGreedyModule]:
+    """Builds ``(greedy_actor, exploring_policy, egreedy_module)`` sharing one network.
+
+    Examples:
+        >>> from torchrl.data import Categorical
+        >>> from csar_torchrl.modules import SuctionNet, make_policies
+        >>> greedy, policy, egreedy = make_policies(SuctionNet("lite", heightmap_size=16),
+        ...                                         action_spec=Categorical(256))
+        >>> float(egreedy.eps)
+        0.5
+    """
+    actor = make_q_actor(net, action_spec=action_spec, use_action_mask=use_action_mask)
+    egreedy = make_exploration_module(
+        action_spec=action_spec,
+        eps_init=eps_init,
+        eps_end=eps_end,
+        annealing_num_steps=annealing_num_steps,
+        use_action_mask=use_action_mask,
+    )
+    return actor, TensorDictSequential(actor, egreedy), egreedy

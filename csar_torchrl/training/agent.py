@@ -1,0 +1,343 @@
+"""One pixel-wise DQN agent: network, target, actor, loss, optimizer and replay in one place.
+
+One training iteration (paper, Algorithm 1, per agent):
+
+    batch   = newest transition  +  ``batch_size`` transitions replayed (TD-error prioritised)
+    Y       = r * reward_scale + gamma * max_a' Q(s', a'; psi^-) * (1 - terminated)    # TD0
+    loss    = Huber(Q(s, a; psi) - Y) at the executed pixel a only   (weighted by IS weights)
+    psi    <- optimizer step;  priorities <- |Q - Y|^2;  psi^- <- psi every k steps;  eps anneals
+
+``backward()`` and ``optimizer_step()`` are separate so that consensus can mix parameters between
+them (combine-then-adapt) or after the step (adapt-then-combine).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.data import Categorical
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from csar_torchrl.data import (
+    EMPTY_MARKER,
+    compact_transition,
+    dump_replay_atomic,
+    expand_transition,
+    make_replay_buffer,
+)
+from csar_torchrl.modules import make_policies
+from csar_torchrl.objectives import make_dqn_loss, make_target_updater, tie_loss_buffers
+from csar_torchrl.training.checkpoint import CheckpointError
+
+__all__ = ["PixelDQNAgent"]
+
+# config entries that must match between a checkpoint and the agent loading it
+_STRUCTURAL = ("num_actions", "optimizer", "target_update", "use_action_mask")
+
+
+class PixelDQNAgent:
+    """A pixel-wise DQN suction agent built from TorchRL parts.
+
+    Args:
+        net (nn.Module): the online Q-map network ``(color, depth) -> [*B, 1, H, W]``
+            (e.g. :class:`~csar_torchrl.modules.SuctionNet`). The agent trains this very object:
+            ``agent.net``, ``agent.loss_module`` and ``agent.optimizer`` share its Parameter and
+            buffer objects, so in-place mixing (``param.data = ...``) is seen by all of them.
+
+    Keyword Args:
+        action_spec (Categorical): ``env.action_spec``, ``Categorical(H*W)``.
+        gamma (float): discount (paper 0.5).
+        lr (float): learning rate (paper 1e-4).
+        optimizer (str): ``"sgd"`` (with ``momentum``, as in VPG) or ``"adam"``.
+        momentum (float): SGD momentum.
+        weight_decay (float): L2 weight decay.
+        eps_init, eps_end (float): epsilon-greedy start and end (paper 0.5 -> 0.1).
+        annealing_num_steps (int): optimizer steps over which epsilon anneals.
+        target_update (str): ``"hard"`` (copy every ``target_update_interval`` steps) or
+            ``"soft"`` (Polyak with ``tau`` every step).
+        target_update_interval (int): hard-update period in optimizer steps.
+        tau (float): soft-update rate.
+        replay_capacity (int): replay size.
+        batch_size (int): replayed transitions per step; each step trains on the newest
+            transition plus ``batch_size`` replayed ones (0: newest only).
+        prioritized (bool): TD-error prioritised replay.
+        alpha, beta (float): prioritisation exponents.
+        storage (str): ``"tensor"`` (RAM) or ``"memmap"`` (disk, under ``storage_dir``).
+        storage_dir (path, optional): memmap folder.
+        reward_scale (float): rewards are multiplied by this in the loss (stored unscaled), e.g.
+            1/2000 keeps the paper's 0..2000 rewards in the Huber loss's quadratic zone.
+        loss_function (str): ``"smooth_l1"`` (Huber, paper), ``"l2"`` or ``"l1"``.
+        use_action_mask (bool): respect ``"action_mask"`` (bool ``[H*W]``) in greedy and random
+            actions and in the target's max.
+        act_in_eval_mode (bool): select actions with BatchNorm in eval mode (running statistics).
+        device: torch device of the network and the replay storage.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Categorical
+        >>> from csar_torchrl.modules import SuctionNet
+        >>> from csar_torchrl.training import PixelDQNAgent
+        >>> net = SuctionNet("lite", heightmap_size=16)
+        >>> agent = PixelDQNAgent(net, action_spec=Categorical(256), batch_size=2)
+        >>> obs = dict(color_heightmap=torch.zeros(3, 16, 16, dtype=torch.uint8),
+        ...            depth_heightmap=torch.zeros(1, 16, 16))
+        >>> td = agent.act(TensorDict(obs))
+        >>> done = torch.ones(1, dtype=torch.bool)
+        >>> td["next"] = TensorDict(**obs, reward=torch.ones(1), done=done, terminated=done)
+        >>> agent.add(td)
+        0
+        >>> sorted(agent.train_step())
+        ['epsilon', 'loss', 'step', 'td_error']
+    """
+
+    def __init__(
+        self,
+        net: nn.Module,
+        *,
+        action_spec: Categorical,
+        gamma: float = 0.5,
+        lr: float = 1e-4,
+        optimizer: str = "sgd",
+        momentum: float = 0.9,
+        weight_decay: float = 0.0,
+        eps_init: float = 0.5,
+        eps_end: float = 0.1,
+        annealing_num_steps: int = 270,
+        target_update: str = "hard",
+        target_update_interval: int = 10,
+        tau: float = 0.05,
+        replay_capacity: int = 10_000,
+        batch_size: int = 16,
+        prioritized: bool = True,
+        alpha: float = 0.6,
+        beta: float = 0.4,
+        storage: str = "tensor",
+        storage_dir: str | os.PathLike | None = None,
+        reward_scale: float = 1.0,
+        loss_function: str = "smooth_l1",
+        use_action_mask: bool = False,
+        act_in_eval_mode: bool = True,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        if batch_size < 0:
+            raise ValueError(f"batch_size (replayed transitions per step) must be >= 0, got "
+                             f"{batch_size}.")
+        if lr <= 0:
+            raise ValueError(f"lr must be > 0, got {lr}.")
+        self.device = torch.device(device)
+        self.net = net.to(self.device)
+        action_spec = action_spec.clone().to(self.device)
+        self.greedy_policy, self.policy, self.exploration_module = make_policies(
+            self.net,
+            action_spec=action_spec,
+            eps_init=eps_init,
+            eps_end=eps_end,
+            annealing_num_steps=annealing_num_steps,
+            use_action_mask=use_action_mask,
+        )
+        self.loss_module = make_dqn_loss(
+            self.greedy_policy, gamma=gamma, loss_function=loss_function
+        )
+        tie_loss_buffers(self.loss_module, self.net)
+        self.target_updater = make_target_updater(
+            self.loss_module, kind=target_update, interval=target_update_interval, tau=tau
+        )
+        params = list(self.net.parameters())
+        if optimizer == "sgd":
+            self.optimizer = torch.optim.SGD(
+                params, lr=lr, momentum=momentum, weight_decay=weight_decay
+            )
+        elif optimizer == "adam":
+            self.optimizer = torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)
+        else:
+            raise ValueError(f"optimizer must be 'sgd' or 'adam', got {optimizer!r}.")
+        self.replay_buffer = make_replay_buffer(
+            capacity=replay_capacity,
+            batch_size=max(batch_size, 1),
+            prioritized=prioritized,
+            alpha=alpha,
+            beta=beta,
+            storage=storage,
+            storage_dir=storage_dir,
+            device=self.device,
+        )
+        self.batch_size = int(batch_size)
+        self.reward_scale = float(reward_scale)
+        self.act_in_eval_mode = act_in_eval_mode
+        self.step = 0
+        self._newest_index: int | None = None
+        self._pending: TensorDictBase | None = None
+        self.config: dict[str, Any] = dict(
+            num_actions=int(action_spec.space.n),
+            gamma=float(gamma), lr=float(lr), optimizer=optimizer, momentum=float(momentum),
+            eps_init=float(eps_init), eps_end=float(eps_end),
+            annealing_num_steps=int(annealing_num_steps), target_update=target_update,
+            target_update_interval=int(target_update_interval), tau=float(tau),
+            replay_capacity=int(replay_capacity), batch_size=int(batch_size),
+            prioritized=bool(prioritized), reward_scale=float(reward_scale),
+            loss_function=loss_function, use_action_mask=bool(use_action_mask),
+        )
+
+    # ------------------------------------------------------------------ acting
+    @property
+    def epsilon(self) -> float:
+        """Current exploration rate."""
+        return float(self.exploration_module.eps)
+
+    @torch.no_grad()
+    def act(self, td: TensorDictBase, explore: bool = True) -> TensorDictBase:
+        """Writes ``"action"`` (and ``"action_value"``) into ``td``; epsilon-greedy if explore."""
+        was_training = self.net.training
+        if self.act_in_eval_mode:
+            self.net.eval()
+        try:
+            kind = ExplorationType.RANDOM if explore else ExplorationType.DETERMINISTIC
+            with set_exploration_type(kind):
+                td = (self.policy if explore else self.greedy_policy)(td.to(self.device))
+        finally:
+            self.net.train(was_training)
+        return td
+
+    # ------------------------------------------------------------------ data
+    def add(self, transition: TensorDictBase) -> int:
+        """Stores one unbatched transition (with ``"next"``); it is the newest one in training.
+
+        Returns:
+            its index in the replay storage.
+        """
+        if transition.batch_dims != 0:
+            raise ValueError(
+                f"add() takes one unbatched transition, got batch_size {transition.batch_size}; "
+                "call it once per env step (or use agent.replay_buffer.extend for batches)."
+            )
+        index = self.replay_buffer.add(compact_transition(transition))
+        self._newest_index = int(index)
+        return self._newest_index
+
+    def _make_batch(self) -> TensorDictBase:
+        if self._newest_index is None:
+            raise RuntimeError(
+                "no transition to train on: call agent.add(transition) before backward()."
+            )
+        newest = self.replay_buffer[self._newest_index].clone().unsqueeze(0)
+        newest["index"] = torch.tensor([self._newest_index], device=newest.device)
+        parts = [newest]
+        if self.batch_size > 0:
+            sample = self.replay_buffer.sample(self.batch_size)
+            if "priority_weight" in sample.keys():
+                newest["priority_weight"] = torch.ones(1, device=newest.device)
+                sample["priority_weight"] = sample["priority_weight"].to(torch.float32)
+            parts.append(sample.select(*newest.keys(True, True)))
+        batch = torch.cat(parts, 0) if len(parts) > 1 else newest
+        batch = expand_transition(batch)
+        if self.reward_scale != 1.0:
+            batch["next", "reward"] = batch["next", "reward"].float() * self.reward_scale
+        return batch
+
+    # ------------------------------------------------------------------ learning
+    def backward(self) -> dict[str, float]:
+        """Zeroes grads, builds the batch (newest + replayed), computes the loss, backprops."""
+        self.optimizer.zero_grad(set_to_none=True)
+        self.net.train()
+        batch = self._make_batch()
+        loss = self.loss_module(batch)["loss"]
+        loss.backward()
+        self._pending = batch
+        return {"loss": float(loss.detach()), "td_error": float(batch["td_error"].mean())}
+
+    def optimizer_step(self) -> None:
+        """Optimizer step, priority update, target update, epsilon annealing, step counter."""
+        if self._pending is None:
+            raise RuntimeError("optimizer_step() without backward(): call backward() first.")
+        self.optimizer.step()
+        if self.config["prioritized"]:
+            self.replay_buffer.update_tensordict_priority(self._pending)
+        self._pending = None
+        self.target_updater.step()
+        self.exploration_module.step()
+        self.step += 1
+
+    def train_step(self) -> dict[str, float]:
+        """``backward()`` then ``optimizer_step()``; returns loss, td_error, step, epsilon."""
+        out = self.backward()
+        self.optimizer_step()
+        out.update(step=self.step, epsilon=self.epsilon)
+        return out
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        """Network, target, optimizer, target-updater counter, epsilon, step counters, config."""
+        return {
+            "config": dict(self.config),
+            "net": self.net.state_dict(),
+            "loss": self.loss_module.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "target_updater": self.target_updater.state_dict(),
+            "exploration": self.exploration_module.state_dict(),
+            "step": self.step,
+            "newest_index": -1 if self._newest_index is None else self._newest_index,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Loads :meth:`state_dict` in place (Parameter objects keep their identity).
+
+        Raises:
+            CheckpointError: the state comes from an incompatible agent or network.
+        """
+        if not isinstance(state, dict) or "config" not in state or "net" not in state:
+            raise CheckpointError(
+                "not a PixelDQNAgent state dict (no 'config'/'net'); pass agent.state_dict() or "
+                "the 'agent' entry of a checkpoint."
+            )
+        diff = {
+            k: (state["config"].get(k), self.config[k])
+            for k in _STRUCTURAL
+            if state["config"].get(k) != self.config[k]
+        }
+        if diff:
+            raise CheckpointError(
+                f"checkpoint does not match this agent (checkpoint vs agent: {diff}); build the "
+                "agent with the checkpoint's configuration."
+            )
+        try:
+            self.net.load_state_dict(state["net"])
+            self.loss_module.load_state_dict(state["loss"])
+        except (RuntimeError, KeyError) as err:
+            raise CheckpointError(
+                f"checkpoint network does not match this agent's network: "
+                f"{str(err).splitlines()[0]}... ; build the same SuctionNet variant and size."
+            ) from err
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.target_updater.load_state_dict(state["target_updater"])
+        self.exploration_module.load_state_dict(state["exploration"])
+        self.step = int(state["step"])
+        idx = int(state.get("newest_index", -1))
+        self._newest_index = None if idx < 0 else idx
+        self._pending = None
+
+    def dump_replay(self, path: str | os.PathLike) -> None:
+        """Writes the replay (storage, priorities, writer position) atomically to a folder."""
+        dump_replay_atomic(self.replay_buffer, path)
+
+    def load_replay(self, path: str | os.PathLike) -> None:
+        """Loads a folder written by :meth:`dump_replay`."""
+        if not os.path.isdir(path):
+            raise CheckpointError(f"no replay dump at {path}; was it saved with dump_replay()?")
+        if os.path.exists(os.path.join(path, EMPTY_MARKER)):
+            if len(self.replay_buffer):
+                self.replay_buffer.empty()
+            return
+        try:
+            self.replay_buffer.loads(path)
+        except Exception as err:
+            raise CheckpointError(
+                f"replay dump at {path} is corrupted or from another buffer type ({err!r}); "
+                "delete it or build the agent with the same replay settings."
+            ) from err
+
+

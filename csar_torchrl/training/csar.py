@@ -1,0 +1,212 @@
+"""The CSAR iteration (Liu et al., ICRA 2023, Algorithm 1) over M robots.
+
+One iteration, for M agents (N simulated UR5s and one real UR5), each with its own suction net
+psi_m, target net psi_m^-, replay and optimizer state:
+
+1. every agent chooses a suction pixel on its robot's current heightmaps (epsilon-greedy);
+2. every robot executes its pick (sim envs optionally in worker threads while the real arm moves);
+3. every agent stores its transition and back-propagates its TD loss on the newest transition
+   plus a replay sample:
+   Gamma_m = grad_psi Huber(Q(psi_m; s, a), r + gamma max_a' Q(psi_m^-; s', a'));
+4. consensus over the graph Laplacian L (W = I - L):
+   CTA (the paper):  psi_{t+1} = (W kron I) psi_t - alpha Gamma_t  (mix between backward and step)
+   ATC (diffusion):  psi_{t+1} = (W kron I)(psi_t - alpha Gamma_t) (mix after the step);
+5. target-network updates and epsilon annealing (inside ``agent.optimizer_step()``).
+
+The same loop runs every strategy of the paper: one sim agent (``sim_only`` pre-training), the
+real agent alone (``sim_to_real``), N sim + 1 real with a mixer (``sim_and_real``), or one agent
+acting in several envs (``shared_replay``: one net, sim and real transitions in one replay).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+__all__ = ["CSARLoop", "derive_seed"]
+
+CONSENSUS_ORDERS = ("cta", "atc")
+
+
+def derive_seed(seed: int, *keys: int) -> int:
+    """A 31-bit seed derived from ``seed`` and integer keys (robot index, step).
+
+    Examples:
+        >>> derive_seed(0, 1, 50) == derive_seed(0, 1, 50) != derive_seed(0, 2, 50)
+        True
+    """
+    return int(np.random.SeedSequence([int(seed), *map(int, keys)]).generate_state(1)[0] >> 1)
+
+
+class CSARLoop:
+    """M robots, their agents and an optional consensus mixer; :meth:`step` is Algorithm 1.
+
+    Args:
+        agents: the learning agents (``PixelDQNAgent`` or anything with ``act``, ``add``,
+            ``backward``, ``optimizer_step``, ``state_dict``, ``load_state_dict``, ``net``).
+
+    Keyword Args:
+        envs: one TorchRL env per robot.
+        names: one name per robot (``"sim0"``, ..., ``"real"``); used by metrics and logs.
+        agent_of_env: index into ``agents`` of the agent driving each env (default: env ``i`` is
+            driven by agent ``i``). ``shared_replay`` drives a sim and the real env with agent 0.
+        mixer: a ``ConsensusMixer`` over ``[a.net for a in agents]`` (``None``: no consensus).
+        order: ``"cta"`` (combine-then-adapt, the paper) or ``"atc"`` (adapt-then-combine).
+        mix_every: mix every that many iterations.
+        parallel_envs: step the envs in a thread pool (one thread per env).
+        env_factories: one ``seed -> env`` callable per robot; with them
+            ``reset(..., rebuild=True)`` rebuilds the envs from a derived seed (for envs whose
+            ``set_seed`` does not re-seed every random source).
+
+    Examples:
+        >>> # agents = [PixelDQNAgent(...) for _ in range(4)]; envs = [SimUR5Env(...)] * 3 + [real]
+        >>> # loop = CSARLoop(agents, envs=envs, names=["sim0", "sim1", "sim2", "real"],
+        >>> #                 mixer=ConsensusMixer([a.net for a in agents], topo), order="cta")
+        >>> # loop.reset(seed=0); out = loop.step(); out["real"]["success"]
+    """
+
+    def __init__(
+        self,
+        agents: Sequence[Any],
+        *,
+        envs: Sequence[Any],
+        names: Sequence[str],
+        agent_of_env: Sequence[int] | None = None,
+        mixer: Any | None = None,
+        order: str = "cta",
+        mix_every: int = 1,
+        parallel_envs: bool = False,
+        env_factories: Sequence[Any] | None = None,
+    ) -> None:
+        if order not in CONSENSUS_ORDERS:
+            raise ValueError(f"order must be one of {CONSENSUS_ORDERS}, got {order!r}.")
+        if len(envs) != len(names):
+            raise ValueError(f"got {len(envs)} envs but {len(names)} names; give one name per env.")
+        if len(set(names)) != len(names):
+            raise ValueError(f"robot names must be unique, got {list(names)}.")
+        agent_of_env = list(range(len(envs))) if agent_of_env is None else list(agent_of_env)
+        if len(agent_of_env) != len(envs) or not all(0 <= a < len(agents) for a in agent_of_env):
+            raise ValueError(
+                f"agent_of_env={agent_of_env} must give, for each of the {len(envs)} envs, an "
+                f"index into the {len(agents)} agents."
+            )
+        if mix_every < 1:
+            raise ValueError(f"mix_every must be >= 1, got {mix_every}.")
+        if env_factories is not None and len(env_factories) != len(envs):
+            raise ValueError(f"got {len(env_factories)} env_factories for {len(envs)} envs.")
+        self.agents = list(agents)
+        self.envs = list(envs)
+        self.env_factories = None if env_factories is None else list(env_factories)
+        self.names = list(names)
+        self.agent_of_env = agent_of_env
+        self.mixer = mixer
+        self.order = order
+        self.mix_every = int(mix_every)
+        self.iteration = 0
+        self.num_mixes = 0
+        self._obs: list[TensorDictBase | None] = [None] * len(self.envs)
+        self._pool = ThreadPoolExecutor(len(self.envs)) if parallel_envs and len(envs) > 1 else None
+
+    # ------------------------------------------------------------------ envs
+    def reset(self, seed: int, *, key: int = 0, rebuild: bool = False) -> None:
+        """Seed and reset every env deterministically from ``(seed, robot index, key)``.
+
+        The training loop calls this at step 0 and at every checkpoint boundary (``key`` = the
+        step), so that a resumed run sees exactly the envs an uninterrupted run sees: PyBullet
+        states cannot be saved, but a seeded reset can be replayed. ``rebuild`` first re-creates
+        each env with ``env_factories[i](seed_i)``.
+        """
+        if rebuild and self.env_factories is None:
+            raise ValueError("reset(rebuild=True) needs env_factories; pass them to CSARLoop.")
+        for i in range(len(self.envs)):
+            s = derive_seed(seed, i, key)
+            if rebuild:
+                self.envs[i].close()
+                self.envs[i] = self.env_factories[i](s)
+            self.envs[i].set_seed(s)
+            self._obs[i] = self.envs[i].reset()
+
+    def _execute(self, i: int, td: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        return self.envs[i].step_and_maybe_reset(td)
+
+    # ------------------------------------------------------------ Algorithm 1
+    def step(self) -> dict[str, dict[str, float]]:
+        """One CSAR iteration; returns per-robot ``success``, ``reward``, ``loss``, ``epsilon``."""
+        if any(o is None for o in self._obs):
+            raise RuntimeError("call loop.reset(seed) before loop.step().")
+        # 1. every agent chooses a pixel on its robot's heightmaps
+        with torch.no_grad():
+            tds = [
+                self.agents[a].act(self._obs[i], explore=True)
+                for i, a in enumerate(self.agent_of_env)
+            ]
+        # 2. every robot executes its pick (simultaneously when parallel_envs)
+        if self._pool is not None:
+            results = list(self._pool.map(self._execute, range(len(self.envs)), tds))
+        else:
+            results = [self._execute(i, td) for i, td in enumerate(tds)]
+        # 3. store transitions; TD loss on newest + replay, gradients Gamma_t at psi_t
+        for (transition, _), a in zip(results, self.agent_of_env, strict=True):
+            self.agents[a].add(transition)
+        infos = [agent.backward() or {} for agent in self.agents]
+        mix = self.mixer is not None and self.iteration % self.mix_every == 0
+        # 4. consensus + 5. optimizer step (targets, epsilon)
+        if mix and self.order == "cta":
+            self.mixer.mix()  # psi <- W psi; the step then applies -alpha Gamma_t
+        for agent in self.agents:
+            agent.optimizer_step()
+        if mix and self.order == "atc":
+            self.mixer.mix()  # psi <- W (psi - alpha Gamma_t)
+        self.num_mixes += int(mix)
+        self.iteration += 1
+        out = {}
+        pairs = zip(results, self.agent_of_env, strict=True)
+        for i, ((transition, next_obs), a) in enumerate(pairs):
+            self._obs[i] = next_obs
+            nxt = transition.get("next")
+            loss = infos[a].get("loss", float("nan"))
+            out[self.names[i]] = {
+                "success": float(nxt.get("suction_success").float().reshape(-1)[0]),
+                "reward": float(nxt.get("reward").reshape(-1)[0]),
+                "loss": float(loss.detach()) if torch.is_tensor(loss) else float(loss),
+                "epsilon": float(self.agents[a].epsilon),
+            }
+        return out
+
+    # ----------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict:
+        """Agents (nets, targets, optimizers, epsilon, counters) and loop counters.
+
+        Replays are saved separately (``agent.dump_replay``); env states are replayed by
+        :meth:`reset` at the checkpoint step.
+        """
+        return {
+            "iteration": self.iteration,
+            "num_mixes": self.num_mixes,
+            "agents": [agent.state_dict() for agent in self.agents],
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if len(state["agents"]) != len(self.agents):
+            raise ValueError(
+                f"checkpoint holds {len(state['agents'])} agents, this run has "
+                f"{len(self.agents)}; resume with the same strategy and num_sim."
+            )
+        for agent, sd in zip(self.agents, state["agents"], strict=True):
+            agent.load_state_dict(sd)
+        self.iteration = int(state["iteration"])
+        self.num_mixes = int(state["num_mixes"])
+
+    def close(self) -> None:
+        """Stops the worker threads and closes the envs."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+        for env in self.envs:
+            if not getattr(env, "is_closed", False):
+                env.close()

@@ -1,0 +1,366 @@
+"""Running a strategy end to end: build robots and agents from a config, train, log, checkpoint.
+
+:func:`train` is the outer loop every recipe uses (one CSAR iteration per step, see
+:mod:`csar_torchrl.training.csar`); :func:`run_experiment` adds the pre-training phase (cached)
+in front of the ``sim_and_real`` / ``sim_to_real`` / ``shared_replay`` phase.
+
+Determinism and resume. A PyBullet world cannot be saved, so at step 0 and at every checkpoint
+boundary (``checkpoint.every`` steps) every env is rebuilt (``checkpoint.reset_envs: rebuild``;
+``reseed`` only calls ``set_seed``) with a seed derived from ``(seed, robot, step)`` and reset;
+then the RNG states are captured and the checkpoint is written. An uninterrupted run does
+exactly the same resets, so a run killed at any point and resumed from its last checkpoint
+replays the same steps and ends with the same metrics. The checkpoint period is therefore part
+of the experiment (it is in the pre-training cache key). On a physical robot use
+``checkpoint.reset_envs: none`` (no scene resets at checkpoints; resume is then approximate).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import random
+import time
+from collections.abc import Mapping, Sequence
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from csar_torchrl.training.checkpoint import (
+    capture_rng_state,
+    load_checkpoint,
+    restore_rng_state,
+    save_checkpoint,
+)
+from csar_torchrl.training.csar import CSARLoop, derive_seed
+from csar_torchrl.training.metrics import SuccessTracker
+from csar_torchrl.training.plotting import plot_run
+from csar_torchrl.training.run_checkpoint import RunCheckpointer
+from csar_torchrl.training.run_dir import RunLogger, prepare_run_dir, write_json
+from csar_torchrl.training.strategies import (
+    level_path,
+    load_pretrained,
+    make_topology,
+    pretrain_key,
+    robot_layout,
+)
+
+RESET_MODES = ("rebuild", "reseed", "none")
+
+__all__ = [
+    "make_env",
+    "build_agents",
+    "build_envs",
+    "ensure_pretrained",
+    "format_summary",
+    "run_experiment",
+    "seed_everything",
+    "train",
+]
+
+
+def _plain(cfg: Any) -> Any:
+    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
+
+
+def seed_everything(seed: int) -> None:
+    """Seeds python, numpy and torch."""
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def make_env(env_cfg: DictConfig, seed: int):
+    """Instantiates one env config (``_target_`` + kwargs) with ``seed``."""
+    return instantiate(env_cfg, seed=int(seed))
+
+
+def build_envs(cfg: DictConfig, names: Sequence[str], *, seeds: Sequence[int] | None = None):
+    """One env per robot: ``cfg.env.sim`` for ``sim*`` robots, ``cfg.env.real`` for ``real``."""
+    seeds = list(range(len(names))) if seeds is None else list(seeds)
+    return [make_env(cfg.env.real if n == "real" else cfg.env.sim, s)
+            for n, s in zip(names, seeds, strict=True)]
+
+
+def build_agents(cfg: DictConfig, action_spec, num: int, *, agent_overrides=None) -> list:
+    """``num`` PixelDQNAgents, each with its own net (``cfg.net``), target, replay, optimizer."""
+    from csar_torchrl.training.agent import PixelDQNAgent
+
+    kwargs = dict(_plain(cfg.agent))
+    kwargs.update(dict(agent_overrides or {}))
+    return [PixelDQNAgent(instantiate(cfg.net), action_spec=action_spec, **kwargs)
+            for _ in range(num)]
+
+
+def _param_checksum(agent) -> float:
+    with torch.no_grad():
+        return float(sum(p.double().sum() for p in agent.net.parameters()))
+
+
+def train(
+    cfg: DictConfig,
+    *,
+    strategy: str,
+    run_dir: str | os.PathLike,
+    total_steps: int,
+    seed: int,
+    init_state: Mapping[str, Any] | None = None,
+    levels: Sequence[float] = (),
+    level_dir: str | os.PathLike | None = None,
+    agent_overrides: Mapping[str, Any] | None = None,
+    resume: bool = False,
+    extra_summary: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Trains ``strategy`` for ``total_steps`` iterations in ``run_dir``; returns the summary.
+
+    Args:
+        cfg: the recipe config (sections ``env``, ``net``, ``agent``, ``consensus``, ``metrics``,
+            ``checkpoint``, ``logger``; keys ``num_sim``, ``parallel_envs``, ``progress``).
+
+    Keyword Args:
+        strategy: one of :data:`~csar_torchrl.training.strategies.STRATEGIES`.
+        run_dir: the run folder (config, logs, plots, checkpoints, metrics.json).
+        total_steps: iterations (= steps of the main robot).
+        seed: the run's seed (torch / numpy / python and every env's reset seeds).
+        init_state: a pre-trained agent state loaded into every agent before training.
+        levels: ``sim_only`` pre-training: save the agent to ``level_dir/level_X.pt`` the first
+            step the main robot's windowed success reaches each level; stop after the last one.
+        level_dir: where level files go.
+        agent_overrides: agent kwargs that replace ``cfg.agent`` entries.
+        resume: continue from ``run_dir/checkpoints/LATEST``.
+        extra_summary: merged into the summary (e.g. the pre-trained level used).
+    """
+    t0 = time.time()
+    run_dir = Path(run_dir)
+    layout = robot_layout(strategy, int(cfg.num_sim))
+    window, threshold = int(cfg.metrics.window), float(cfg.metrics.threshold)
+    every = int(cfg.checkpoint.every)
+    reset_envs = str(cfg.checkpoint.get("reset_envs", "rebuild"))
+    if reset_envs not in RESET_MODES:
+        raise ValueError(f"checkpoint.reset_envs must be one of {RESET_MODES}, got {reset_envs!r}.")
+    seed_everything(seed)
+    checkpointer = RunCheckpointer(run_dir / "checkpoints", keep=int(cfg.checkpoint.keep))
+    start = (checkpointer.latest_step() or 0) if resume else 0
+
+    factories = [partial(make_env, cfg.env.real if n == "real" else cfg.env.sim)
+                 for n in layout.names]
+    envs = [f(derive_seed(seed, i, start)) for i, f in enumerate(factories)]
+    agents = build_agents(cfg, envs[0].action_spec, layout.num_agents,
+                          agent_overrides=agent_overrides)
+    if init_state is not None:
+        for agent in agents:
+            load_pretrained(agent, init_state)
+    mixer, topology = None, None
+    if layout.mixes:
+        from csar_torchrl.consensus import ConsensusMixer
+
+        topology = make_topology(cfg.consensus.topology, layout.num_agents,
+                                 weights=cfg.consensus.weights)
+        mixer = ConsensusMixer([a.net for a in agents], topology,
+                               include_buffers=bool(cfg.consensus.include_buffers))
+    loop = CSARLoop(agents, envs=envs, names=layout.names, agent_of_env=layout.agent_of_env,
+                    mixer=mixer, order=cfg.consensus.order, mix_every=int(cfg.consensus.every),
+                    parallel_envs=bool(cfg.parallel_envs), env_factories=factories)
+    tracker = SuccessTracker(layout.names, window=window, threshold=threshold)
+    levels = sorted(float(lv) for lv in levels)
+    reached: dict[str, int] = {}
+
+    rng = None
+    if start > 0:
+        state = checkpointer.load(agents)
+        loop.load_state_dict(state["loop"])
+        tracker.load_state_dict(state["tracker"])
+        if mixer is not None:
+            mixer.load_state_dict(state["mixer"])
+        reached = dict(state.get("levels_reached", {}))
+        rng = state["rng"]
+    logger = RunLogger(run_dir, backend=cfg.logger.backend, exp_name=cfg.logger.exp_name,
+                       resume_step=start if resume else None)
+    loop.reset(seed, key=start)  # the envs were just built with the seeds of this boundary
+    if rng is not None:
+        restore_rng_state(rng)
+
+    bar = None
+    if cfg.get("progress", True):
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total_steps, initial=start, desc=f"{strategy}", dynamic_ncols=True)
+    sims = [n for n in layout.names if n != "real"]
+    stopped_early = False
+    for step in range(start + 1, total_steps + 1):
+        out = loop.step()  # one CSAR iteration (Algorithm 1)
+        scalars = {}
+        for name, o in out.items():
+            tracker.update(name, o["success"] > 0.5)
+            scalars.update({f"{name}/success": o["success"], f"{name}/reward": o["reward"],
+                            f"{name}/loss": o["loss"], f"{name}/epsilon": o["epsilon"],
+                            f"{name}/success_rate": tracker.rate(name)})
+        if sims:
+            scalars["sim/success_rate"] = tracker.mean_rate(sims)
+        scalars["all/success_rate"] = tracker.mean_rate(layout.names)
+        if mixer is not None and step % 10 == 0:
+            scalars["consensus/disagreement"] = mixer.disagreement()
+        logger.log(scalars, step)
+        if bar is not None:
+            post = {"real": f"{tracker.rate('real'):.2f}"} if "real" in out else {}
+            if sims:
+                post["sim"] = f"{tracker.mean_rate(sims):.2f}"
+            post["eps"] = f"{next(iter(out.values()))['epsilon']:.2f}"
+            bar.set_postfix(post, refresh=False)
+            bar.update(1)
+        # sim-only pre-training: save the model the first step each success level is reached
+        main_rate = tracker.rate(layout.main)
+        for lv in levels:
+            key = f"{lv:.2f}"
+            if key not in reached and tracker.steps(layout.main) >= window and main_rate >= lv:
+                reached[key] = step
+                save_checkpoint(level_path(level_dir, lv), {
+                    "agent": agents[0].state_dict(), "level": lv, "step": step,
+                    "success_rate": main_rate})
+        if levels and all(f"{lv:.2f}" in reached for lv in levels):
+            stopped_early = step < total_steps
+            break
+        if step % every == 0 and step < total_steps:
+            if reset_envs != "none":  # replayable env state at the boundary (see module doc)
+                loop.reset(seed, key=step, rebuild=reset_envs == "rebuild")
+            checkpointer.save(step, {
+                "loop": loop.state_dict(), "tracker": tracker.state_dict(),
+                "mixer": mixer.state_dict() if mixer is not None else {},
+                "levels_reached": reached, "rng": capture_rng_state()}, agents)
+    if bar is not None:
+        bar.close()
+    loop.close()
+
+    save_checkpoint(run_dir / "final.pt", {
+        "agents": [a.state_dict() for a in agents], "names": list(layout.names),
+        "agent_of_env": list(layout.agent_of_env), "main": layout.main, "strategy": strategy})
+    curves = {n: tracker.curve(n).tolist() for n in layout.names}
+    plot = plot_run(curves, run_dir / "plots" / "success.png", threshold=threshold,
+                    title=f"{strategy}, {len(sims)} sim, seed {seed}",
+                    highlight=layout.main)
+    summary = {
+        "strategy": strategy,
+        "num_sim": len(sims),
+        "seed": int(seed),
+        "steps": tracker.steps(layout.main),
+        "main": layout.main,
+        "window": window,
+        "threshold": threshold,
+        "steps_to_threshold": {n: tracker.steps_to_threshold(n) for n in layout.names},
+        "final_success": {n: tracker.rate(n) for n in layout.names},
+        "history": {n: [int(v) for v in tracker.history[n]] for n in layout.names},
+        "levels_reached": reached,
+        "stopped_early": stopped_early,
+        "param_checksum": [_param_checksum(a) for a in agents],
+        "num_mixes": loop.num_mixes,
+        "topology": cfg.consensus.topology if layout.mixes else None,
+        "order": cfg.consensus.order if layout.mixes else None,
+        "plot": str(plot),
+        "run_dir": str(run_dir),
+        "wall_time_s": time.time() - t0,
+        **dict(extra_summary or {}),
+    }
+    write_json(run_dir / "metrics.json", summary)
+    return summary
+
+
+def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
+    return {
+        "env": _plain(cfg.env.sim),
+        "net": _plain(cfg.net),
+        "agent": {**_plain(cfg.agent), **_plain(cfg.pretrain.agent)},
+        "seed": int(cfg.pretrain.seed),
+        "window": int(cfg.metrics.window),
+        "checkpoint_every": int(cfg.checkpoint.every),
+        "reset_envs": str(cfg.checkpoint.get("reset_envs", "rebuild")),
+    }
+
+
+def ensure_pretrained(cfg: DictConfig, level: float) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The pre-trained agent state at success ``level``, from the cache or pre-trained now.
+
+    Pre-training (``sim_only``, one sim agent) runs in ``<cfg.pretrain.cache_dir>/<key>/`` until
+    the windowed sim success reaches ``level``, saving ``level_X.pt`` for every level of
+    ``cfg.pretrain.levels`` it passes. A later request for a higher level resumes that run from
+    its last checkpoint (replaying the same steps), so cached levels never depend on the order
+    in which they were requested.
+
+    Returns:
+        (agent state, info with ``level``, ``step`` and the cache path).
+
+    Raises:
+        RuntimeError: the level was not reached within ``cfg.pretrain.max_steps``.
+    """
+    parts = _pretrain_parts(cfg)
+    cache = Path(cfg.pretrain.cache_dir) / pretrain_key(parts)
+    path = level_path(cache, level)
+    cache.mkdir(parents=True, exist_ok=True)
+    with open(cache.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one pre-training per cache key at a time
+        if not path.is_file():
+            prepare_run_dir(cache, recipe="pretrain")
+            (cache / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(parts)))
+            levels = sorted({float(lv) for lv in cfg.pretrain.levels if float(lv) <= level}
+                            | {level})
+            summary = train(cfg, strategy="sim_only", run_dir=cache,
+                            total_steps=int(cfg.pretrain.max_steps),
+                            seed=int(cfg.pretrain.seed), levels=levels, level_dir=cache,
+                            agent_overrides=cfg.pretrain.agent,
+                            resume=(cache / "checkpoints" / "LATEST").is_file())
+            if not path.is_file():
+                raise RuntimeError(
+                    f"sim pre-training did not reach success {level} within "
+                    f"pretrain.max_steps={cfg.pretrain.max_steps} (final windowed success "
+                    f"{summary['final_success']['sim0']:.2f}); raise pretrain.max_steps or "
+                    "lower pretrain.level."
+                )
+    state = load_checkpoint(path)
+    info = {"level": float(state["level"]), "step": int(state["step"]),
+            "success_rate": float(state["success_rate"]), "cache": str(cache)}
+    return state["agent"], info
+
+
+def run_experiment(cfg: DictConfig, *, recipe: str = "csar") -> dict[str, Any]:
+    """Pre-training (cached) then ``cfg.strategy`` in a fresh or resumed run folder.
+
+    ``cfg.pretrain.level: null`` skips pre-training (agents start from scratch); strategy
+    ``sim_only`` runs pre-training itself as the run.
+    """
+    torch.set_num_threads(int(cfg.num_threads))
+    run_dir = prepare_run_dir(cfg.run_dir, recipe=recipe, resume=bool(cfg.resume),
+                              root=cfg.runs_root)
+    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    init_state, extra = None, {}
+    if cfg.strategy != "sim_only" and cfg.pretrain.level is not None:
+        t0 = time.time()
+        init_state, info = ensure_pretrained(cfg, float(cfg.pretrain.level))
+        extra = {"pretrained": {**info, "wall_time_s": time.time() - t0}}
+    levels = [float(lv) for lv in cfg.pretrain.levels] if cfg.strategy == "sim_only" else ()
+    return train(cfg, strategy=cfg.strategy, run_dir=run_dir, total_steps=int(cfg.total_steps),
+                 seed=int(cfg.seed), init_state=init_state, levels=levels, level_dir=run_dir,
+                 resume=bool(cfg.resume), extra_summary=extra)
+
+
+def format_summary(summary: Mapping[str, Any]) -> str:
+    """A few printable lines: steps to threshold of the main robot, final success per robot."""
+    main = summary["main"]
+    s80 = summary["steps_to_threshold"][main]
+    thr = int(round(100 * summary["threshold"]))
+    lines = [
+        f"strategy {summary['strategy']} ({summary['num_sim']} sim), seed {summary['seed']}, "
+        f"{summary['steps']} steps, {summary['wall_time_s']:.0f} s",
+        f"{main}: steps to {thr} % windowed success (window {summary['window']}): "
+        + (str(s80) if s80 is not None else f"not reached in {summary['steps']} steps"),
+        "final windowed success: "
+        + ", ".join(f"{n} {v:.2f}" for n, v in summary["final_success"].items()),
+    ]
+    if "pretrained" in summary:
+        p = summary["pretrained"]
+        lines.append(f"pre-trained to {p['level']:.2f} in {p['step']} sim steps ({p['cache']})")
+    lines.append(f"plot: {summary['plot']}")
+    lines.append(f"run folder: {summary['run_dir']}")
+    return "\n".join(lines)

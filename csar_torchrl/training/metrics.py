@@ -1,0 +1,144 @@
+"""Suction success metrics: windowed success rate per agent and steps-to-threshold.
+
+The paper (Liu et al., ICRA 2023, Fig. 4-6) reports the *suction success rate* of the real robot
+against training step and how many real steps CSAR needs before it reaches 80 %. Here:
+
+* windowed success at step ``t`` = mean of the last ``window`` suction outcomes (fewer at the
+  start of a run);
+* steps-to-threshold = the first step ``t`` (1-based: the number of attempts made so far) at which
+  at least ``min_count`` attempts were made and the windowed success is ``>= threshold``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+__all__ = ["SuccessTracker", "steps_to_threshold", "windowed_success"]
+
+
+def windowed_success(successes: Iterable[bool | float], window: int) -> np.ndarray:
+    """Running success rate over the last ``window`` attempts.
+
+    Args:
+        successes: suction outcomes, one per step (bool or 0/1).
+        window: number of most recent attempts averaged.
+
+    Returns:
+        float64 array, same length as ``successes``; entry ``t`` averages attempts
+        ``max(0, t - window + 1) .. t``.
+
+    Examples:
+        >>> windowed_success([1, 0, 1, 1], window=2).tolist()
+        [1.0, 0.5, 0.5, 1.0]
+    """
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}; pass a positive number of steps.")
+    x = np.asarray(list(successes), dtype=np.float64)
+    if x.size == 0:
+        return x
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    idx = np.arange(1, x.size + 1)
+    lo = np.maximum(idx - window, 0)
+    return (c[idx] - c[lo]) / (idx - lo)
+
+
+def steps_to_threshold(
+    successes: Iterable[bool | float],
+    *,
+    threshold: float = 0.8,
+    window: int = 20,
+    min_count: int | None = None,
+) -> int | None:
+    """First step (1-based) whose windowed success reaches ``threshold``; ``None`` if never.
+
+    Args:
+        successes: suction outcomes, one per step.
+
+    Keyword Args:
+        threshold: success rate to reach (the paper: 0.8).
+        window: window of the running success rate.
+        min_count: attempts required before a step can count (default ``window``), so that two
+            lucky first attempts do not count as "80 % reached".
+
+    Examples:
+        >>> steps_to_threshold([0, 1, 1, 1, 1], threshold=0.8, window=4)
+        5
+    """
+    min_count = window if min_count is None else min_count
+    rate = windowed_success(successes, window)
+    ok = np.nonzero(rate[min_count - 1 :] >= threshold - 1e-12)[0] if rate.size >= min_count else []
+    return int(ok[0]) + min_count if len(ok) else None
+
+
+class SuccessTracker:
+    """Windowed suction success per agent (named robots: ``"sim0"``, ``"real"``, ...).
+
+    Args:
+        names: the tracked robots.
+
+    Keyword Args:
+        window: window of the running success rate (default 20 steps).
+        threshold: the steps-to-threshold level (default 0.8).
+
+    Examples:
+        >>> tr = SuccessTracker(["sim0", "real"], window=2)
+        >>> tr.update("real", True); tr.update("real", False)
+        >>> tr.rate("real"), tr.steps("real")
+        (0.5, 2)
+    """
+
+    def __init__(self, names: Sequence[str], *, window: int = 20, threshold: float = 0.8) -> None:
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window}.")
+        self.names = list(names)
+        self.window = int(window)
+        self.threshold = float(threshold)
+        self.history: dict[str, list[bool]] = {n: [] for n in self.names}
+
+    def update(self, name: str, success: bool) -> None:
+        """Record one suction outcome of ``name``."""
+        if name not in self.history:
+            raise ValueError(f"unknown agent {name!r}; tracked agents are {self.names}.")
+        self.history[name].append(bool(success))
+
+    def steps(self, name: str) -> int:
+        """Number of attempts recorded for ``name``."""
+        return len(self.history[name])
+
+    def rate(self, name: str) -> float:
+        """Current windowed success of ``name`` (0.0 before the first attempt)."""
+        h = self.history[name][-self.window :]
+        return float(np.mean(h)) if h else 0.0
+
+    def curve(self, name: str) -> np.ndarray:
+        """Windowed success of ``name`` at every step."""
+        return windowed_success(self.history[name], self.window)
+
+    def steps_to_threshold(self, name: str, threshold: float | None = None) -> int | None:
+        """First step at which ``name`` reached ``threshold`` (default ``self.threshold``)."""
+        thr = self.threshold if threshold is None else threshold
+        return steps_to_threshold(self.history[name], threshold=thr, window=self.window)
+
+    def mean_rate(self, names: Iterable[str]) -> float:
+        """Mean of the windowed success of several agents (e.g. all sim agents)."""
+        names = list(names)
+        return float(np.mean([self.rate(n) for n in names])) if names else 0.0
+
+    def state_dict(self) -> dict:
+        return {
+            "window": self.window,
+            "threshold": self.threshold,
+            "history": {n: list(h) for n, h in self.history.items()},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if set(state["history"]) != set(self.history):
+            raise ValueError(
+                f"checkpoint tracks agents {sorted(state['history'])}, this run "
+                f"{sorted(self.history)}; resume with the same strategy and number of agents."
+            )
+        self.window = int(state["window"])
+        self.threshold = float(state["threshold"])
+        self.history = {n: [bool(v) for v in h] for n, h in state["history"].items()}

@@ -1,0 +1,33 @@
+"""Ablation: sim pre-training level before CSAR (paper Fig. 6: 0.3, 0.5, 0.7, 0.9; 0.5 best).
+
+    python recipes/ablate_pretrain.py                         # 4 levels x 3 seeds
+    python recipes/ablate_pretrain.py levels=[0.5,0.9] seeds=[0]
+    python recipes/ablate_pretrain.py preset=smoke            # < 1 min
+
+The pre-trained models come from one cached sim-only pre-training (``pretrain.cache_dir``),
+saved the first step the windowed sim success reaches each level; results:
+<out_dir>/csar_pretrain.{json,csv,png}.
+"""
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from csar_torchrl.training.studies import format_study, run_study
+
+CSAR_CONFIG = Path(__file__).resolve().parent / "config" / "csar"
+
+
+@hydra.main(config_path="config/ablate_pretrain", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> None:
+    levels = [float(lv) for lv in cfg.levels]
+    variants = {f"pre-trained to {lv:.1f}": [f"pretrain.level={lv}"] for lv in levels}
+    results = run_study("csar_pretrain", variants, config_dir=CSAR_CONFIG, seeds=cfg.seeds,
+                        out_dir=cfg.out_dir, preset=cfg.csar_preset,
+                        overrides=cfg.csar_overrides, title="CSAR: sim pre-training level")
+    print(format_study(results))
+
+
+if __name__ == "__main__":
+    main()

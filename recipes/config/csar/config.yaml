@@ -1,0 +1,91 @@
+# CSAR (Liu et al., ICRA 2023): N sim + 1 real UR5, consensus over their suction nets.
+# Sizes are the CPU defaults (lite net, 64x64 heightmaps); the paper's sizes are in README.
+defaults:
+  - _self_
+  - preset: default
+  - override hydra/job_logging: stdout
+
+seed: 0
+num_threads: 1            # torch threads (2-core CPU shared: keep 1)
+strategy: sim_and_real    # sim_only | sim_and_real | sim_to_real | shared_replay
+num_sim: 3                # N simulated agents (+ 1 real)
+total_steps: 270          # T, real-robot steps (paper: 270)
+parallel_envs: false      # step the envs in threads (measured: see docs/csar.md)
+
+env:
+  sim:                    # SimUR5Env kwargs (PyBullet)
+    _target_: csar_torchrl.envs.SimUR5Env
+    heightmap_size: ${net.heightmap_size}
+    heightmap_resolution: ${div:0.448,${net.heightmap_size}}  # 0.448 m workspace
+    camera: orthographic   # paper: 640x480 pinhole; orthographic is exact and ~10x cheaper
+    motion: kinematic      # paper-like arm motion: "physics"
+    num_objects: 10
+    object_size: 0.05
+  real:                   # RealUR5Env kwargs: simulated hardware with a reality gap by default
+    _target_: csar_torchrl.envs.real.RealUR5Env
+    _convert_: all
+    heightmap_size: ${net.heightmap_size}
+    heightmap_resolution: ${div:0.448,${net.heightmap_size}}
+    camera_resolution: [320, 180]   # paper's Kinect: 1280x720 (~10x slower to render here)
+    reality_gap: 1.0       # RealityGap scale: 0 none, 1 default (6.5 cm cubes, lens, noise, ...)
+    num_objects: 10
+
+net:
+  _target_: csar_torchrl.modules.SuctionNet
+  variant: lite
+  heightmap_size: 64
+
+agent:                    # PixelDQNAgent kwargs
+  gamma: 0.5
+  lr: 1.0e-3              # paper 1e-4 (ResNet-18); the lite net learns ~5x faster at 1e-3
+  optimizer: sgd
+  momentum: 0.9
+  eps_init: 0.5
+  eps_end: 0.1
+  annealing_num_steps: 270
+  target_update: hard
+  target_update_interval: 10
+  replay_capacity: 2000
+  batch_size: 4
+  prioritized: true
+  reward_scale: 5.0e-4    # 2000 -> 1 inside the Huber loss
+
+consensus:
+  topology: star          # star (real robot at the centre) | complete | ring | line | empty
+  weights: metropolis
+  order: cta              # cta (paper: psi <- W psi - alpha grad) | atc (W (psi - alpha grad))
+  include_buffers: true   # also mix BatchNorm running statistics
+  every: 1
+
+pretrain:
+  level: 0.5              # sim success to pre-train to; null: start from scratch
+  levels: [0.3, 0.5, 0.7, 0.9]   # levels saved on the way (cached, reused by ablations)
+  max_steps: 1500
+  seed: 0                 # one pre-training shared by all seeds of a study
+  agent: {}               # agent overrides during pre-training
+  cache_dir: runs/pretrained
+
+metrics:
+  window: 20              # windowed success over the last 20 attempts
+  threshold: 0.8          # steps-to-threshold level (paper: 80 %)
+
+checkpoint:
+  every: 50               # checkpoint (and deterministic env reset) every 50 steps
+  keep: 2
+  reset_envs: rebuild     # at checkpoints: rebuild (exact resume) | reseed | none (physical robot)
+
+logger:
+  backend: csv            # csv | tensorboard | wandb | none
+  exp_name: csv
+
+runs_root: runs
+run_dir: null             # null: runs/<recipe>/<timestamp>
+resume: false
+progress: true
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,16 @@
+# Study over the csar recipe (recipes/config/csar): every variant x seed is one csar run.
+defaults:
+  - _self_
+  - preset: default
+  - override hydra/job_logging: stdout
+
+seeds: [0, 1, 2]
+strategies: [sim_to_real, sim_and_real]   # + shared_replay for the baseline
+csar_preset: default      # preset of recipes/config/csar every run starts from
+csar_overrides: []        # e.g. ["total_steps=200", "agent.lr=1e-3"]
+out_dir: runs/sim_to_real
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null

@@ -1,0 +1,69 @@
+"""Novel objects: evaluate a trained real agent, greedily, on cubes, cylinders and irregular shapes
+(paper: ~80 % on novel objects).
+
+    python recipes/novel_objects.py train_run=runs/csar/<run>   # evaluate a finished csar run
+    python recipes/novel_objects.py                             # train one (csar default), evaluate
+    python recipes/novel_objects.py preset=smoke                # < 1 min
+
+Results: <out_dir>/csar_novel_objects.{json,csv,png} (greedy success per object set and seed).
+"""
+
+import csv
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from csar_torchrl.training import build_agents, run_experiment, write_json
+from csar_torchrl.training.evaluate import evaluate_greedy, load_final_agent_state
+from csar_torchrl.training.plotting import plot_bars
+from csar_torchrl.training.studies import compose_csar_config, machine_info
+
+CSAR_CONFIG = Path(__file__).resolve().parent / "config" / "csar"
+
+
+@hydra.main(config_path="config/novel_objects", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> None:
+    torch.set_num_threads(int(cfg.num_threads))
+    out = Path(cfg.out_dir)
+    run = Path(cfg.train_run) if cfg.train_run else out / "train"
+    if cfg.train_run:
+        csar_cfg = OmegaConf.load(run / "config.yaml")
+    else:
+        csar_cfg = compose_csar_config(CSAR_CONFIG, preset=cfg.csar_preset, overrides=[
+            *cfg.csar_overrides, f"run_dir={run}"])
+        if not (run / "final.pt").is_file():
+            run_experiment(csar_cfg)
+    state = load_final_agent_state(run, "real")
+    results = {}
+    for object_set in cfg.object_sets:
+        env_cfg = OmegaConf.merge(csar_cfg.env.real, {cfg.object_set_key: object_set})
+        env = instantiate(env_cfg)
+        (agent,) = build_agents(csar_cfg, env.action_spec, 1)
+        agent.load_state_dict(state)
+        results[object_set] = [
+            float(np.mean(evaluate_greedy(agent, env, num_picks=int(cfg.num_picks), seed=s)))
+            for s in cfg.seeds]
+        print(f"{object_set:<10} greedy success {np.mean(results[object_set]):.2f} "
+              f"(seeds {list(cfg.seeds)}: {', '.join(f'{v:.2f}' for v in results[object_set])})")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "csar_novel_objects.json", {
+        "train_run": str(run), "num_picks": int(cfg.num_picks), "seeds": list(cfg.seeds),
+        "success": results, "mean": {k: float(np.mean(v)) for k, v in results.items()},
+        "machine": machine_info()})
+    with open(out / "csar_novel_objects.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["object_set", "seed", "greedy_success", "num_picks"])
+        for k, v in results.items():
+            w.writerows([k, s, f"{x:.4f}", cfg.num_picks]
+                        for s, x in zip(cfg.seeds, v, strict=True))
+    png = plot_bars(results, out / "csar_novel_objects.png",
+                    title="real agent, greedy, novel objects")
+    print(f"results: {out / 'csar_novel_objects.json'}, plot: {png}")
+
+
+if __name__ == "__main__":
+    main()

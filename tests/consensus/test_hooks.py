@@ -1,0 +1,140 @@
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+
+from csar_torchrl.consensus import ConsensusHook, ConsensusMixer, Topology
+
+# Hand-computed example: 3 agents on a line (Metropolis weights 1/3), one scalar each,
+# loss_m = 0.5 * c_m * psi_m^2 so Gamma_m = c_m * psi_m, plain SGD with alpha = 0.1.
+#   W = [[2/3, 1/3, 0], [1/3, 1/3, 1/3], [0, 1/3, 2/3]], psi_0 = [1, 2, 4], c = [1, 2, 3]
+#   Gamma_0 = [1, 4, 12]
+#   CTA: W psi - alpha Gamma   = [4/3 - 0.1, 7/3 - 0.4, 10/3 - 1.2] = [1.2333, 1.9333, 2.1333]
+#   ATC: W (psi - alpha Gamma) = W [0.9, 1.6, 2.8]               = [1.1333, 1.7667, 2.4]
+PSI0 = [1.0, 2.0, 4.0]
+C = [1.0, 2.0, 3.0]
+ALPHA = 0.1
+CTA_1 = [4 / 3 - 0.1, 7 / 3 - 0.4, 10 / 3 - 1.2]
+ATC_1 = [0.9 * 2 / 3 + 1.6 / 3, (0.9 + 1.6 + 2.8) / 3, 1.6 / 3 + 2.8 * 2 / 3]
+
+
+class Scalar(nn.Module):
+    def __init__(self, v):
+        super().__init__()
+        self.psi = nn.Parameter(torch.tensor(v))
+
+
+def setup(order, n_opts=1, every=1):
+    agents = [Scalar(v) for v in PSI0]
+    if n_opts == 1:
+        opts = [torch.optim.SGD([a.psi for a in agents], lr=ALPHA)]
+    else:
+        opts = [torch.optim.SGD(a.parameters(), lr=ALPHA) for a in agents]
+    hook = ConsensusHook(ConsensusMixer(agents, Topology.line(3)), order=order, every=every)
+    return agents, opts, hook
+
+
+def backward_all(agents):
+    for a, c in zip(agents, C, strict=True):
+        a.psi.grad = None
+        (0.5 * c * a.psi**2).backward()
+
+
+def values(agents):
+    return [a.psi.item() for a in agents]
+
+
+def reference(order, steps, every=1):
+    w = Topology.line(3).mixing_matrix
+    psi = torch.tensor(PSI0, dtype=torch.float64)
+    c = torch.tensor(C, dtype=torch.float64)
+    for t in range(1, steps + 1):
+        g = c * psi
+        mix = t % every == 0
+        if order == "cta":
+            psi = (w @ psi if mix else psi) - ALPHA * g
+        else:
+            psi = psi - ALPHA * g
+            psi = w @ psi if mix else psi
+    return psi.tolist()
+
+
+@pytest.mark.parametrize("order,expected", [("cta", CTA_1), ("atc", ATC_1)])
+def test_by_hand_matches_hand_computed(order, expected):
+    agents, (opt,), hook = setup(order)
+    backward_all(agents)
+    hook.before_step()
+    opt.step()
+    hook.after_step()
+    assert values(agents) == pytest.approx(expected, abs=1e-6)
+    assert hook.num_mixes == 1
+
+
+@pytest.mark.parametrize("order", ["cta", "atc"])
+@pytest.mark.parametrize("n_opts", [1, 3])
+def test_optimizer_hooks_several_steps(order, n_opts):
+    agents, opts, hook = setup(order, n_opts=n_opts)
+    hook.register_optimizer(*opts)
+    for _ in range(4):
+        backward_all(agents)  # every Gamma_t at psi_t, before any step
+        for o in opts:
+            o.step()
+    assert values(agents) == pytest.approx(reference(order, 4), abs=1e-5)
+    assert hook.num_mixes == 4
+    first = values(agents)
+    if order == "cta":
+        assert first != pytest.approx(reference("atc", 4), abs=1e-4)
+    hook.remove()
+    backward_all(agents)
+    for o in opts:
+        o.step()
+    assert hook.num_mixes == 4
+
+
+def test_every_k():
+    agents, (opt,), hook = setup("atc", every=2)
+    hook.register_optimizer(opt)
+    for _ in range(5):
+        backward_all(agents)
+        opt.step()
+    assert hook.num_mixes == 2 and hook.num_iterations == 5
+    assert values(agents) == pytest.approx(reference("atc", 5, every=2), abs=1e-5)
+
+
+def test_optimizer_stepped_twice_in_a_round_raises():
+    agents, opts, hook = setup("cta", n_opts=3)
+    hook.register_optimizer(opts)
+    backward_all(agents)
+    opts[0].step()
+    with pytest.raises(RuntimeError, match="stepped twice"):
+        opts[0].step()
+
+
+def test_stacked_params_optimizer_cta():
+    # one optimizer over a stacked parameter TensorDict (leading dim M)
+    params = TensorDict({"psi": nn.Parameter(torch.tensor(PSI0))}, batch_size=[3])
+    leaf = params["psi"]
+    opt = torch.optim.SGD([leaf], lr=ALPHA)
+    hook = ConsensusHook(ConsensusMixer(params, Topology.line(3)), order="cta")
+    hook.register_optimizer(opt)
+    (0.5 * torch.tensor(C) * leaf**2).sum().backward()
+    opt.step()
+    assert leaf.tolist() == pytest.approx(CTA_1, abs=1e-6)
+
+
+def test_state_dict_and_validation():
+    agents, (opt,), hook = setup("atc", every=3)
+    hook.register_optimizer(opt)
+    for _ in range(2):
+        backward_all(agents)
+        opt.step()
+    sd = hook.state_dict()
+    _, _, hook2 = setup("atc", every=3)
+    hook2.load_state_dict(sd)
+    assert hook2.num_iterations == 2 and hook2.mixer.num_mixes == 0
+    hook2()
+    assert hook2.num_mixes == 1
+    with pytest.raises(ValueError, match="order must be"):
+        ConsensusHook(hook.mixer, order="both")
+    with pytest.raises(ValueError, match="every must be"):
+        ConsensusHook(hook.mixer, every=0)

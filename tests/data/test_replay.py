@@ -1,0 +1,100 @@
+import pytest
+import torch
+from tensordict import TensorDict
+
+from csar_torchrl.data import compact_transition, expand_transition, make_replay_buffer
+from tests.data.standin_env import single_thread  # noqa: F401
+
+H = 8
+
+
+def _transition(i, mask=False):
+    def obs():
+        o = dict(color_heightmap=torch.full((3, H, H), i % 256, dtype=torch.uint8),
+                 depth_heightmap=torch.full((1, H, H), 0.001 * i))
+        if mask:
+            o["action_mask"] = torch.ones(H * H, dtype=torch.bool)
+        return o
+    f = torch.zeros(1, dtype=torch.bool)
+    return TensorDict(**obs(), action=torch.tensor(i % (H * H)), action_value=torch.zeros(H * H),
+                      next=TensorDict(**obs(), reward=torch.tensor([float(i)]), done=f,
+                                      terminated=f.clone(), truncated=f.clone(),
+                                      suction_success=f.clone()))
+
+
+def test_compact_transition_dtypes_and_keys():
+    td = compact_transition(_transition(5, mask=True))
+    assert td["color_heightmap"].dtype == torch.uint8
+    assert td["depth_heightmap"].dtype == torch.float16
+    assert td["next", "depth_heightmap"].dtype == torch.float16
+    assert td["action"].dtype == torch.int64
+    assert td["action_mask"].dtype == torch.bool
+    assert "action_value" not in td.keys()
+    assert ("next", "truncated") not in td.keys(True)
+    back = expand_transition(td.clone())
+    assert back["depth_heightmap"].dtype == torch.float32
+    torch.testing.assert_close(back["depth_heightmap"], torch.full((1, H, H), 0.005),
+                               atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="lacks"):
+        compact_transition(_transition(1).exclude("next"))
+
+
+@pytest.mark.parametrize("storage", ["tensor", "memmap"])
+def test_round_trip_with_priorities(storage, tmp_path):
+    rb = make_replay_buffer(capacity=16, batch_size=4, storage=storage,
+                            storage_dir=tmp_path / "scratch" if storage == "memmap" else None)
+    for i in range(10):
+        rb.add(compact_transition(_transition(i)))
+    assert len(rb) == 10
+    sample = rb.sample()
+    assert "priority_weight" in sample.keys() and "index" in sample.keys()
+    # the loss writes td_error; update priorities and check the sum tree changed
+    idx = torch.tensor([2, 7])
+    batch = rb[idx]
+    batch["index"] = idx
+    batch["td_error"] = torch.tensor([[100.0], [0.0]])
+    rb.update_tensordict_priority(batch)
+    sampler = rb._sampler
+    p = [sampler._sum_tree[i] for i in range(10)]
+    assert p[2] > p[0] > p[7]  # high TD error -> high priority, zero -> ~eps priority
+    # prioritised: index 2 now dominates sampling
+    counts = torch.bincount(rb.sample(400)["index"], minlength=16)
+    assert counts[2] > 200
+    # dump / load into a fresh buffer of the same kind
+    rb.dumps(tmp_path / "dump")
+    rb2 = make_replay_buffer(capacity=16, batch_size=4, storage=storage,
+                             storage_dir=tmp_path / "scratch2" if storage == "memmap" else None)
+    rb2.loads(tmp_path / "dump")
+    assert len(rb2) == 10
+    assert [rb2._sampler._sum_tree[i] for i in range(10)] == p
+    got, want = rb2[torch.arange(10)], rb[torch.arange(10)]
+    assert torch.equal(got["depth_heightmap"], want["depth_heightmap"])
+    assert torch.equal(got["next", "reward"], want["next", "reward"])
+
+
+def test_fifo_capacity_and_bad_args():
+    rb = make_replay_buffer(capacity=4, batch_size=2, prioritized=False)
+    for i in range(6):
+        rb.add(compact_transition(_transition(i)))
+    assert len(rb) == 4
+    assert sorted(rb[torch.arange(4)]["next", "reward"].flatten().tolist()) == [2, 3, 4, 5]
+    with pytest.raises(ValueError, match="'tensor' or 'memmap'"):
+        make_replay_buffer(capacity=4, batch_size=2, storage="disk")
+    with pytest.raises(ValueError, match=">= 1"):
+        make_replay_buffer(capacity=0, batch_size=2)
+
+
+def test_atomic_dump_of_empty_and_full_buffers(tmp_path):
+    from csar_torchrl.data import EMPTY_MARKER, dump_replay_atomic
+
+    rb = make_replay_buffer(capacity=8, batch_size=2)
+    dump_replay_atomic(rb, tmp_path / "replay")
+    assert (tmp_path / "replay" / EMPTY_MARKER).is_file()
+    for i in range(3):
+        rb.add(compact_transition(_transition(i)))
+    dump_replay_atomic(rb, tmp_path / "replay")  # replaces the old dump
+    assert not (tmp_path / "replay" / EMPTY_MARKER).exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["replay"]  # no temp folders left
+    rb2 = make_replay_buffer(capacity=8, batch_size=2)
+    rb2.loads(tmp_path / "replay")
+    assert len(rb2) == 3

@@ -1,0 +1,169 @@
+"""SimUR5Env as a TorchRL and Gymnasium citizen: specs, batching, collectors, determinism,
+bad input."""
+
+import functools
+
+import gymnasium as gym
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+from torchrl.collectors import Collector
+from torchrl.envs import ParallelEnv, SerialEnv
+from torchrl.envs.utils import check_env_specs
+
+import csar_torchrl.envs as envs_pkg
+from csar_torchrl.envs import PinholeCamera, SimUR5Env
+
+from .sim_configs import SMALL
+
+TINY = dict(SMALL, heightmap_size=32, heightmap_resolution=0.014, num_objects=4)
+
+
+def test_paper_default_config_specs():
+    env = SimUR5Env()
+    try:
+        assert env.workspace.shape == (224, 224) and env.workspace.resolution == 0.002
+        assert env.workspace.size == pytest.approx((0.448, 0.448))
+        assert env.backend.num_objects == 10 and env.backend.object_size == 0.05
+        k = env.backend.pinhole_camera.intrinsics
+        assert (k.width, k.height) == (640, 480)
+        assert env.backend.camera_mode == "pinhole" and env.backend.robot.motion == "physics"
+        assert env.action_spec.n == 224 * 224 and env.action_spec.dtype == torch.int64
+        check_env_specs(env)  # resets and rolls out with physics + pinhole
+        td = env.reset()
+        assert td["object_count"].item() == 10
+        assert td["depth_heightmap"].max().item() == pytest.approx(0.05, abs=0.002)
+    finally:
+        env.close()
+
+
+def test_small_config_specs_and_rollout(small_env):
+    check_env_specs(small_env)
+    roll = small_env.rollout(5, break_when_any_done=False)
+    assert roll["next", "reward"].shape == (5, 1)
+    assert roll["action"].dtype == torch.int64 and roll["action"].shape == (5,)
+    assert roll["next", "depth_heightmap"].shape == (5, 1, 64, 64)
+    assert torch.isfinite(roll["next", "depth_heightmap"]).all()
+
+
+def _run(seed, actions, **kw):
+    env = SimUR5Env(**kw)
+    try:
+        env.set_seed(seed)
+        td = env.reset()
+        frames = [td.clone().set("reward", torch.zeros(1))]
+        for a in actions:
+            td["action"] = torch.tensor(a)
+            td = env.step(td)["next"]
+            frames.append(td.clone())
+        return torch.stack(frames)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("motion", ["kinematic", "physics"])
+def test_seed_determinism(motion):
+    kw = dict(SMALL, motion=motion, num_objects=5)
+    probe = SimUR5Env(**kw)
+    probe.set_seed(11)
+    probe.reset()
+    # half the actions aim at objects so that the rollout contains successes
+    actions = []
+    for x, y, _ in probe.object_positions()[:3]:
+        i, j = probe.workspace.world_to_pixel(x, y)
+        actions += [int(i) * 64 + int(j), 7]
+    probe.close()
+    a = _run(11, actions, **kw)
+    b = _run(11, actions, **kw)
+    assert a["reward"][1:].sum() > 0
+    assert (a == b).all()
+    c = _run(12, actions, **kw)
+    assert not torch.equal(a["depth_heightmap"][0], c["depth_heightmap"][0])
+
+
+def test_reseeding_a_used_env_replays_exactly(small_env):
+    small_env.set_seed(3)
+    first = small_env.reset()
+    small_env.rand_step(first)
+    small_env.set_seed(3)
+    again = small_env.reset()
+    assert torch.equal(first["color_heightmap"], again["color_heightmap"])
+    assert torch.equal(first["depth_heightmap"], again["depth_heightmap"])
+
+
+def test_serial_env_and_parallel_env_with_collector():
+    make = functools.partial(SimUR5Env, **TINY)
+    serial = SerialEnv(2, make)
+    roll = serial.rollout(3, break_when_any_done=False)
+    assert roll["next", "suction_success"].shape == (2, 3, 1)
+    serial.close()
+    parallel = ParallelEnv(2, make)
+    collector = Collector(parallel, None, frames_per_batch=8, total_frames=16)
+    try:
+        batches = list(collector)
+    finally:
+        collector.shutdown()
+    assert len(batches) == 2
+    assert batches[0]["next", "color_heightmap"].shape == (2, 4, 3, 32, 32)
+    assert batches[0]["next", "color_heightmap"].dtype == torch.uint8
+
+
+def test_gymnasium_registration_and_check_env():
+    assert envs_pkg.GYM_ID in gym.registry
+    env = gym.make(envs_pkg.GYM_ID, render_mode="rgb_array", **TINY)
+    try:
+        check_env(env.unwrapped)
+        obs, info = env.reset(seed=0)
+        assert env.observation_space.contains(obs)
+        assert env.render().shape == (32, 32, 3)
+        again, _ = env.reset(seed=0)
+        assert (again["depth_heightmap"] == obs["depth_heightmap"]).all()
+        assert env.action_space.n == 32 * 32
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert isinstance(reward, float) and "suction_success" in info
+        with pytest.raises(ValueError, match="not in Discrete"):
+            env.unwrapped.step(32 * 32)
+    finally:
+        env.close()
+
+
+def test_bad_inputs_raise_clear_errors(small_env):
+    td = small_env.reset()
+    td["action"] = torch.tensor(64 * 64)
+    with pytest.raises(ValueError, match=r"outside \[0, 4096\)"):
+        small_env.step(td)
+    with pytest.raises(ValueError, match="Unknown object set 'marbles'"):
+        SimUR5Env(**dict(SMALL, object_set="marbles"))
+    with pytest.raises(ValueError, match="heightmap_size 64 does not match the workspace"):
+        SimUR5Env(heightmap_size=64)  # 0.448 m at 0.002 m/px is 224 px
+    low = PinholeCamera.top_down(center=(0.45, 0.0), height=0.25)
+    with pytest.raises(ValueError, match="camera cannot see the whole workspace"):
+        SimUR5Env(**dict(SMALL, camera="pinhole", pinhole_camera=low))
+    with pytest.raises(ValueError, match="Unknown camera"):
+        SimUR5Env(**dict(SMALL, camera="fisheye"))
+    with pytest.raises(ValueError, match="Unknown motion"):
+        SimUR5Env(**dict(SMALL, motion="teleport"))
+    with pytest.raises(ValueError, match="cannot reach"):
+        SimUR5Env(**dict(SMALL, workspace_center=(1.2, 0.0)))
+    crowded = SimUR5Env(**dict(SMALL, num_objects=80))
+    with pytest.raises(ValueError, match="lower num_objects"):
+        crowded.reset()
+    crowded.close()
+
+
+def test_episode_terminates_when_workspace_empty():
+    env = SimUR5Env(**dict(SMALL, num_objects=2, max_steps=None))
+    try:
+        td = env.reset()
+        for _ in range(2):
+            x, y, _ = env.object_positions()[0]
+            i, j = env.workspace.world_to_pixel(x, y)
+            td["action"] = torch.tensor(int(i) * 64 + int(j))
+            td = env.step(td)["next"]
+        assert td["terminated"].item() and td["done"].item() and not td["truncated"].item()
+        assert td["object_count"].item() == 0
+        # auto-reset in step_and_maybe_reset repositions the objects
+        # the next reset repositions all objects
+        assert env.reset()["object_count"].item() == 2
+    finally:
+        env.close()

@@ -1,0 +1,136 @@
+"""PyBullet world pieces: the UR5 URDF, object sets, and the two heightmap paths."""
+
+import math
+
+import numpy as np
+import pybullet as p
+import pytest
+from pybullet_utils import bullet_client
+
+from csar_torchrl.envs import SimUR5Env
+from csar_torchrl.envs.objects import make_object_specs
+from csar_torchrl.envs.sim import ur5_urdf
+
+
+def test_shipped_urdf_matches_dh_kinematics():
+    assert ur5_urdf.URDF_PATH.read_text() == ur5_urdf.urdf_text()
+    c = bullet_client.BulletClient(p.DIRECT)
+    try:
+        robot = c.loadURDF(str(ur5_urdf.URDF_PATH), useFixedBase=True)
+        names = [c.getJointInfo(robot, k)[1].decode() for k in range(c.getNumJoints(robot))]
+        assert names[:6] == list(ur5_urdf.JOINT_NAMES) and names[-1] == "tool_tip_joint"
+        for k in range(6):
+            info = c.getJointInfo(robot, k)
+            assert (info[8], info[9]) == pytest.approx(ur5_urdf.JOINT_LIMITS[k])
+        masses = [c.getDynamicsInfo(robot, k)[0] for k in range(6)]
+        assert masses == pytest.approx(ur5_urdf.LINK_MASSES)
+        rng = np.random.default_rng(0)
+        for _ in range(5):
+            q = rng.uniform(-math.pi, math.pi, 6)
+            for k in range(6):
+                c.resetJointState(robot, k, q[k])
+            pos, orn = c.getLinkState(robot, 7, computeForwardKinematics=True)[4:6]
+            t = ur5_urdf.dh_forward_kinematics(q)
+            np.testing.assert_allclose(pos, t[:3, 3], atol=1e-5)
+            np.testing.assert_allclose(
+                np.reshape(c.getMatrixFromQuaternion(orn), (3, 3)), t[:3, :3], atol=1e-5
+            )
+    finally:
+        c.disconnect()
+
+
+def test_object_sets():
+    rng = np.random.default_rng(1)
+    cubes = make_object_specs("cubes", 3, rng, size=0.065)
+    assert all(s.height == pytest.approx(0.065) for s in cubes)
+    cyl = make_object_specs("cylinders", 5, rng)
+    assert all(s.parts[0].kind == "cylinder" for s in cyl)
+    novel = make_object_specs("novel", 8, rng)
+    assert len({round(s.height, 3) for s in novel}) >= 6  # different heights
+    with pytest.raises(ValueError, match="Unknown object set 'spheres'"):
+        make_object_specs("spheres", 3, rng)
+
+
+def _known_scene(env):
+    """One cube (yaw 0) at (0.40, 0.05), the others parked outside the workspace."""
+    world = env.backend.world
+    body, *others = world.object_ids
+    world.place_object(body, 0.40, 0.05, 0.0)
+    for k, other in enumerate(others):
+        world.place_object(other, 2.0 + 0.2 * k, 2.0, 0.0)
+    return body
+
+
+def test_known_scene_heightmaps_paper_config():
+    env = SimUR5Env()  # the paper: 224 x 224 at 0.002 m/px, 640x480 pinhole
+    try:
+        env.reset()
+        _known_scene(env)
+        ws = env.workspace
+        world = env.backend.world
+        c_pin, d_pin = world.pinhole_heightmaps(env.backend.pinhole_camera)
+        c_ort, d_ort = world.orthographic_heightmaps()
+        i, j = ws.world_to_pixel(0.40, 0.05)
+        for c, d in ((c_pin, d_pin), (c_ort, d_ort)):
+            assert d.shape == (1, 224, 224) and d.dtype == np.float32 and np.isfinite(d).all()
+            assert c.shape == (3, 224, 224) and c.dtype == np.uint8
+            top = d[0, i - 10 : i + 11, j - 10 : j + 11]
+            assert np.all(np.abs(top - 0.05) < 0.002)
+            high = d[0] > 0.025
+            ii, jj = np.nonzero(high)
+            assert abs(ii.min() - (i - 12.5)) <= 1.5 and abs(ii.max() - (i + 12.5)) <= 1.5
+            assert abs(jj.min() - (j - 12.5)) <= 1.5 and abs(jj.max() - (j + 12.5)) <= 1.5
+            far_i, far_j = ws.world_to_pixel(0.60, -0.15)
+            assert d[0, far_i, far_j] < 0.002
+        # the two paths agree everywhere but on the cube's one-pixel rim
+        assert (np.abs(d_pin - d_ort) < 0.003).mean() > 0.995
+        assert np.abs(c_pin[:, i, j].astype(int) - c_ort[:, i, j].astype(int)).max() < 40
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("object_set", ["cylinders", "novel"])
+def test_other_object_sets_render_flat_tops(object_set):
+    env = SimUR5Env(heightmap_size=64, heightmap_resolution=0.007, camera="orthographic",
+                    motion="kinematic", object_set=object_set, num_objects=6)
+    try:
+        env.reset()
+        world = env.backend.world
+        d = env.backend.observe().depth[0]
+        assert env.backend.object_count() == 6
+        heights = []
+        for body in world.object_ids:
+            spec = world.object_specs[body]
+            pos = world.object_position(body)
+            assert pos[2] == pytest.approx(spec.height / 2, abs=2e-3)  # resting flat
+            heights.append(spec.height)
+            if spec.parts[0].kind in ("cylinder", "prism") and len(spec.parts) == 1:
+                i, j = env.workspace.world_to_pixel(pos[0], pos[1])
+                assert d[i, j] == pytest.approx(spec.height, abs=0.002)
+        assert max(heights) - min(heights) > 0.005
+    finally:
+        env.close()
+
+
+def test_transparent_table_compositing_gives_the_same_frames():
+    """Frames are rendered with a transparent table and composited with a table-only frame;
+    this must equal rendering the table in every frame."""
+    env = SimUR5Env(heightmap_size=64, heightmap_resolution=0.007, motion="kinematic", seed=4)
+    try:
+        env.reset()
+        world = env.backend.world
+        cam = env.backend.pinhole_camera
+        assert not world.table_visual
+        composite = (world.render_pinhole(cam), world.orthographic_heightmaps())
+        world.client.changeVisualShape(world.table_id, -1, rgbaColor=(0.45, 0.45, 0.45, 1.0))
+        world.table_visual = True
+        drawn = (world.render_pinhole(cam), world.orthographic_heightmaps())
+        (rgb_a, depth_a), (c_a, h_a) = composite
+        (rgb_b, depth_b), (c_b, h_b) = drawn
+        # identical but for a few silhouette pixels where an object's side meets the table
+        assert (rgb_a != rgb_b).any(axis=-1).mean() < 1e-4
+        assert (np.abs(depth_a - depth_b) > 1e-4).mean() < 1e-4
+        np.testing.assert_array_equal(c_a, c_b)
+        np.testing.assert_allclose(h_a, h_b, atol=1e-5)
+    finally:
+        env.close()

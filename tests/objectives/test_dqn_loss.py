@@ -1,0 +1,152 @@
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Categorical
+
+from csar_torchrl.modules import SuctionNet, make_q_actor
+from csar_torchrl.objectives import (
+    HardTargetUpdate,
+    SoftTargetUpdate,
+    make_dqn_loss,
+    make_target_updater,
+    tie_loss_buffers,
+)
+from tests.data.standin_env import single_thread  # noqa: F401
+
+H = 16
+
+
+def _batch(b=4, reward=1.0):
+    def obs():
+        return dict(color_heightmap=torch.randint(0, 256, (b, 3, H, H), dtype=torch.uint8),
+                    depth_heightmap=torch.rand(b, 1, H, H) * 0.05)
+    done = torch.zeros(b, 1, dtype=torch.bool)
+    return TensorDict(**obs(), action=torch.randint(H * H, (b,)),
+                      next=TensorDict(**obs(), reward=torch.full((b, 1), reward), done=done,
+                                      terminated=done.clone(), batch_size=[b]),
+                      batch_size=[b])
+
+
+def _setup():
+    torch.manual_seed(0)
+    net = SuctionNet("lite", heightmap_size=H, lite_width=4, lite_stride=2)
+    loss = make_dqn_loss(make_q_actor(net, action_spec=Categorical(H * H)))
+    tie_loss_buffers(loss, net)
+    return net, loss
+
+
+def _online_target(loss):
+    vp, tp = loss.value_network_params, loss.target_value_network_params
+    keys = list(vp.keys(True, True))
+    return ({k: vp.get(k).detach().clone() for k in keys},
+            {k: tp.get(k).detach().clone() for k in keys})
+
+
+def test_loss_config():
+    _, loss = _setup()
+    assert loss.loss_function == "smooth_l1"
+    assert loss.delay_value
+    assert float(loss.value_estimator.gamma) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="gamma"):
+        make_dqn_loss(make_q_actor(SuctionNet("lite", heightmap_size=H),
+                                   action_spec=Categorical(H * H)), gamma=1.5)
+
+
+def test_td0_target_value():
+    """Y = r + 0.5 * max_a Q_target(s', a) for non-terminal, Y = r for terminal."""
+    net, loss = _setup()
+    td = _batch(2, reward=3.0)
+    td["next", "terminated"][1] = True
+    td["next", "done"][1] = True
+    with torch.no_grad():
+        net.train()
+        loss(td)  # writes td_error = (Q(s,a) - Y)^2
+        with loss.target_value_network_params.to_module(loss.value_network):
+            q_next = net(td["next", "color_heightmap"], td["next", "depth_heightmap"])
+        with loss.value_network_params.to_module(loss.value_network):
+            q = net(td["color_heightmap"], td["depth_heightmap"]).flatten(1)
+    # Recompute with the same batch statistics (train mode BN): target = r + 0.5 * max
+    y = torch.tensor([3.0 + 0.5 * float(q_next[0].max()), 3.0])
+    q_sa = q.gather(1, td["action"].view(-1, 1)).squeeze(1)
+    torch.testing.assert_close(td["td_error"].squeeze(-1), (q_sa - y) ** 2, rtol=1e-4, atol=1e-4)
+
+
+def test_gradient_only_at_executed_pixel():
+    net, loss = _setup()
+    outs = []
+
+    def keep(module, inputs, out):
+        if out.requires_grad:
+            out.retain_grad()
+            outs.append(out)
+
+    net.register_forward_hook(keep)
+    td = _batch(5)
+    loss(td)["loss"].backward()
+    assert len(outs) == 1, "exactly one differentiable forward (the online one)"
+    grad = outs[0].grad.reshape(5, -1)
+    nonzero = grad != 0
+    assert nonzero.sum(1).tolist() == [1] * 5
+    assert nonzero.float().argmax(1).tolist() == td["action"].tolist()
+    # and the target network received no gradient
+    for _, p in loss.target_value_network_params.items(True, True):
+        assert p.grad is None
+
+
+def test_hard_update_interval_means_what_it_says():
+    net, loss = _setup()
+    updater = HardTargetUpdate(loss, interval=3)
+    opt = torch.optim.SGD(net.parameters(), lr=0.1)
+    _, target0 = _online_target(loss)
+    copies = []
+    for step in range(1, 8):
+        opt.zero_grad()
+        loss(_batch(3))["loss"].backward()
+        opt.step()
+        online_before, target_before = _online_target(loss)
+        updater.step()
+        online, target = _online_target(loss)
+        same_as_online = all(torch.equal(online[k], target[k]) for k in online)
+        unchanged = all(torch.equal(target_before[k], target[k]) for k in target)
+        if same_as_online and not unchanged:
+            copies.append(step)
+        else:
+            assert unchanged, f"target changed at step {step} without a full copy"
+    # "online == target" compared every key, BatchNorm running statistics included. (Between
+    # copies the target's running stats still move during its own train-mode forward in the
+    # loss, which is why target_before is taken after the loss call.)
+    assert copies == [3, 6]
+    assert any(k[-1] == "running_mean" for k in target0)
+
+
+def test_soft_update_moves_towards_online():
+    net, loss = _setup()
+    updater = make_target_updater(loss, kind="soft", tau=0.25)
+    assert isinstance(updater, SoftTargetUpdate)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(1.0)
+    online, target = _online_target(loss)
+    updater.step()
+    _, target_after = _online_target(loss)
+    k = next(k for k in online if k[-1] == "weight")
+    torch.testing.assert_close(target_after[k], 0.75 * target[k] + 0.25 * online[k])
+    with pytest.raises(ValueError, match="'hard' or 'soft'"):
+        make_target_updater(loss, kind="polyak")
+    with pytest.raises(ValueError, match=">= 1"):
+        HardTargetUpdate(loss, interval=0)
+
+
+def test_tied_buffers_follow_data_rebinding():
+    """Consensus rebinds ``param.data``/``buffer.data``; the loss must see the new values."""
+    net, loss = _setup()
+    bn = net.head[0]
+    new_mean = torch.full_like(bn.running_mean, 3.0)
+    bn.running_mean.data = new_mean
+    key = next(k for k, v in loss.value_network_params.items(True, True)
+               if v is bn.running_mean)
+    assert torch.equal(loss.value_network_params.get(key), new_mean)
+    w = net.head[2].weight
+    w.data = torch.full_like(w, 0.5)
+    assert any(v is w and torch.all(v == 0.5)
+               for _, v in loss.value_network_params.items(True, True))

@@ -1,0 +1,162 @@
+"""PixelDQNAgent against a tiny stand-in env (synthetic cube heightmaps)."""
+
+import collections
+
+import pytest
+import torch
+from torchrl.envs.utils import step_mdp
+
+from csar_torchrl.modules import SuctionNet
+from csar_torchrl.training import PixelDQNAgent
+from tests.data.standin_env import CubeStandInEnv, single_thread  # noqa: F401
+
+H = 16
+
+
+def _agent(env, *, width=4, **kw):
+    net = SuctionNet("lite", heightmap_size=H, lite_width=width, lite_stride=2)
+    kw.setdefault("batch_size", 4)
+    return PixelDQNAgent(net, action_spec=env.action_spec, **kw)
+
+
+def _play(agent, env, td, steps, log=None):
+    for _ in range(steps):
+        td = agent.act(td)
+        td = env.step(td)
+        agent.add(td)
+        out = agent.train_step()
+        if log is not None:
+            log.append((int(td["action"]), out["loss"], bool(td["next", "suction_success"])))
+        td = step_mdp(td)
+        if bool(td["done"]):
+            td = env.reset()
+    return td
+
+
+def test_net_loss_optimizer_share_objects():
+    env = CubeStandInEnv(H)
+    agent = _agent(env)
+    net_params = {id(p) for p in agent.net.parameters()}
+    loss_vals = list(agent.loss_module.value_network_params.values(True, True))
+    loss_params = {id(v) for v in loss_vals if isinstance(v, torch.nn.Parameter)}
+    opt_params = {id(p) for g in agent.optimizer.param_groups for p in g["params"]}
+    assert net_params == loss_params == opt_params
+    # buffers (BatchNorm running stats) are the same tensor objects as well
+    loss_ids = {id(v) for v in loss_vals}
+    assert all(id(b) in loss_ids for b in agent.net.buffers() if b.numel())
+    # ... and stay so after training and after loading a state dict
+    _play(agent, env, env.reset(), 2)
+    agent.load_state_dict(agent.state_dict())
+    loss_ids = {id(v) for v in agent.loss_module.value_network_params.values(True, True)}
+    assert all(id(b) in loss_ids for b in agent.net.buffers() if b.numel())
+    assert {id(p) for p in agent.net.parameters()} <= loss_ids
+
+
+def test_in_place_mixing_is_seen_by_loss_optimizer_and_target():
+    """Consensus rebinds ``param.data`` between backward and step; everything must follow."""
+    env = CubeStandInEnv(H)
+    agent = _agent(env, target_update_interval=1, lr=0.1, momentum=0.0)
+    _play(agent, env, env.reset(), 1)
+    agent.backward()
+    w = agent.net.head[2].weight
+    grad = w.grad.clone()
+    w.data = torch.full_like(w, 0.25)  # what a mixer does: a new view / tensor
+    agent.optimizer_step()  # SGD step on the mixed value, then hard target copy
+    torch.testing.assert_close(w.detach(), 0.25 - 0.1 * grad)
+    target = next(v for k, v in agent.loss_module.target_value_network_params.items(True, True)
+                  if k[-3:] == ("head", "2", "weight"))
+    torch.testing.assert_close(target, w.detach())
+
+
+def test_act_explore_and_greedy():
+    env = CubeStandInEnv(H)
+    agent = _agent(env, eps_init=1.0, eps_end=1.0)
+    td = env.reset()
+    acts = {int(agent.act(td.clone())["action"]) for _ in range(10)}
+    assert len(acts) > 1  # eps = 1: random
+    greedy = {int(agent.act(td.clone(), explore=False)["action"]) for _ in range(3)}
+    assert len(greedy) == 1
+    assert agent.net.training  # act() restores the training mode
+
+
+def test_epsilon_anneals_per_optimizer_step():
+    env = CubeStandInEnv(H)
+    agent = _agent(env, eps_init=0.5, eps_end=0.1, annealing_num_steps=4)
+    assert agent.epsilon == pytest.approx(0.5)
+    _play(agent, env, env.reset(), 2)
+    assert agent.epsilon == pytest.approx(0.3)
+    _play(agent, env, env.reset(), 4)
+    assert agent.epsilon == pytest.approx(0.1)
+    assert agent.step == 6
+
+
+def test_batch_is_newest_plus_replay_and_priorities_update():
+    env = CubeStandInEnv(H)
+    agent = _agent(env, batch_size=3)
+    td = _play(agent, env, env.reset(), 5)
+    td = env.step(agent.act(td))
+    newest = agent.add(td)
+    before = [agent.replay_buffer._sampler._sum_tree[i] for i in range(len(agent.replay_buffer))]
+    agent.backward()
+    batch = agent._pending
+    assert batch.batch_size == (4,)
+    assert int(batch["index"][0]) == newest
+    assert torch.equal(batch["action"][0], td["action"])
+    assert "td_error" in batch.keys()
+    agent.optimizer_step()
+    after = [agent.replay_buffer._sampler._sum_tree[i] for i in range(len(agent.replay_buffer))]
+    changed = {i for i, (a, b) in enumerate(zip(before, after, strict=True)) if a != b}
+    assert changed == set(batch["index"].tolist())
+    with pytest.raises(RuntimeError, match="backward"):
+        agent.optimizer_step()
+
+
+def test_reward_scale_applies_to_loss_only():
+    env = CubeStandInEnv(H)
+    agent = _agent(env, reward_scale=0.5, batch_size=0)
+    td = env.reset()
+    td["action"] = torch.tensor(env.centres[0][0] * H + env.centres[0][1])
+    td = env.step(td)
+    agent.add(td)
+    agent.backward()
+    assert float(agent._pending["next", "reward"]) == pytest.approx(1000.0)
+    assert float(agent.replay_buffer[0]["next", "reward"]) == pytest.approx(2000.0)
+
+
+def test_action_mask_is_respected():
+    env = CubeStandInEnv(H, action_mask=True)
+    agent = _agent(env, use_action_mask=True, eps_init=0.5)
+    td = env.reset()
+    for _ in range(8):
+        out = agent.act(td.clone(), explore=True)
+        assert bool(td["action_mask"][int(out["action"])])
+    agent.add(env.step(agent.act(td)))
+    agent.train_step()
+
+
+def test_bad_arguments_are_explained():
+    env = CubeStandInEnv(H)
+    with pytest.raises(ValueError, match="'sgd' or 'adam'"):
+        _agent(env, optimizer="rmsprop")
+    with pytest.raises(ValueError, match="batch_size"):
+        _agent(env, batch_size=-1)
+    agent = _agent(env)
+    with pytest.raises(RuntimeError, match="add"):
+        agent.backward()
+    with pytest.raises(ValueError, match="unbatched"):
+        agent.add(env.rollout(2))
+
+
+def test_tiny_config_learns_above_random():
+    """Bounded learning check: 150 steps, windowed success well above the random rate."""
+    torch.manual_seed(0)
+    env = CubeStandInEnv(H, num_cubes=3)
+    env.set_seed(0)
+    random_rate = env.random_success_rate()  # 27 / 256 ~ 0.105
+    agent = _agent(env, width=8, batch_size=8, lr=3e-3, reward_scale=1 / 2000,
+                   annealing_num_steps=100)
+    log = []
+    _play(agent, env, env.reset(), 150, log)
+    window = collections.deque((s for *_, s in log), maxlen=50)
+    rate = sum(window) / len(window)
+    assert rate > 2.5 * random_rate, f"windowed success {rate:.2f} vs random {random_rate:.2f}"

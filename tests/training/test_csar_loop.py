@@ -1,0 +1,122 @@
+"""The CSAR iteration: consensus formula (CTA / ATC), strategies that never mix, switching."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from csar_torchrl.consensus import ConsensusMixer
+from csar_torchrl.modules import SuctionNet
+from csar_torchrl.training import (
+    CSARLoop,
+    PixelDQNAgent,
+    SuccessTracker,
+    make_topology,
+    robot_layout,
+    steps_to_threshold,
+    windowed_success,
+)
+from tests.training.standin_env import StandInSuctionEnv
+
+H = 16
+
+
+def _agents(m, momentum=0.0, lr=0.05):
+    torch.manual_seed(0)
+    return [
+        PixelDQNAgent(SuctionNet("lite", heightmap_size=H, lite_width=4),
+                      action_spec=StandInSuctionEnv(H).action_spec, lr=lr, momentum=momentum,
+                      batch_size=2, replay_capacity=50)
+        for _ in range(m)
+    ]
+
+
+def _flat_params(agent):
+    return torch.cat([p.detach().reshape(-1) for p in agent.net.parameters()])
+
+
+def _flat_grads(agent):
+    return torch.cat([p.grad.detach().reshape(-1) for p in agent.net.parameters()])
+
+
+@pytest.mark.parametrize("order", ["cta", "atc"])
+def test_iteration_applies_consensus_formula(order):
+    """psi_{t+1} = W psi_t - alpha Gamma_t (CTA) or W (psi_t - alpha Gamma_t) (ATC)."""
+    m, lr = 3, 0.05
+    agents = _agents(m, lr=lr)
+    # make the agents differ so that mixing is visible
+    with torch.no_grad():
+        for k, a in enumerate(agents):
+            for p in a.net.parameters():
+                p.add_(0.1 * k * torch.randn_like(p))
+    topo = make_topology("star", m)
+    w = topo.mixing_matrix.to(torch.float32)
+    mixer = ConsensusMixer([a.net for a in agents], topo)
+    loop = CSARLoop(agents, envs=[StandInSuctionEnv(H) for _ in range(m)],
+                    names=["sim0", "sim1", "real"], mixer=mixer, order=order)
+    loop.reset(seed=3)
+    for _ in range(3):
+        psi = torch.stack([_flat_params(a) for a in agents])
+        loop.step()
+        grad = torch.stack([_flat_grads(a) for a in agents])
+        new = torch.stack([_flat_params(a) for a in agents])
+        expected = w @ psi - lr * grad if order == "cta" else w @ (psi - lr * grad)
+        assert grad.abs().sum() > 0
+        torch.testing.assert_close(new, expected, rtol=1e-5, atol=1e-6)
+        # and it is not the other order (the test can tell them apart)
+        other = w @ (psi - lr * grad) if order == "cta" else w @ psi - lr * grad
+        assert not torch.allclose(new, other, rtol=1e-6, atol=1e-8)
+    assert loop.num_mixes == 3
+
+
+def test_no_mixer_means_independent_sgd():
+    agents = _agents(2, lr=0.05)
+    loop = CSARLoop(agents, envs=[StandInSuctionEnv(H), StandInSuctionEnv(H)],
+                    names=["sim0", "real"])
+    loop.reset(seed=0)
+    psi = [_flat_params(a) for a in agents]
+    loop.step()
+    for a, p in zip(agents, psi, strict=True):
+        torch.testing.assert_close(_flat_params(a), p - 0.05 * _flat_grads(a))
+    assert loop.num_mixes == 0
+
+
+def test_shared_replay_one_agent_two_envs():
+    (agent,) = _agents(1)
+    layout = robot_layout("shared_replay", 2)
+    loop = CSARLoop([agent], envs=[StandInSuctionEnv(H) for _ in layout.names],
+                    names=layout.names, agent_of_env=layout.agent_of_env)
+    loop.reset(seed=0)
+    out = loop.step()
+    assert set(out) == {"sim0", "sim1", "real"}
+    assert len(agent.replay_buffer) == 3  # sim and real transitions in one replay
+    assert agent.step == 1                # one optimizer step per iteration
+
+
+def test_layouts():
+    assert robot_layout("sim_to_real", 3) == robot_layout("sim_to_real", 0)
+    lay = robot_layout("sim_and_real", 3)
+    assert lay.names == ("sim0", "sim1", "sim2", "real") and lay.mixes and lay.num_agents == 4
+    assert not robot_layout("sim_to_real", 3).mixes
+    assert not robot_layout("shared_replay", 3).mixes
+    with pytest.raises(ValueError, match="strategy"):
+        robot_layout("sim_and_rael", 3)
+    # star: the real robot (last) is connected with every sim robot, sims only with it
+    a = make_topology("star", 4).adjacency
+    assert (a[3, :3] > 0).all() and (a[:3, :3] == 0).all()
+
+
+def test_metrics():
+    s = [0, 1, 1, 1, 1, 0, 1, 1]
+    assert windowed_success(s, 4).tolist()[3] == 0.75
+    assert steps_to_threshold(s, threshold=0.8, window=4) == 5
+    assert steps_to_threshold([1, 1], threshold=0.8, window=4) is None  # too few attempts
+    tr = SuccessTracker(["real"], window=4)
+    for v in s:
+        tr.update("real", v)
+    assert tr.steps_to_threshold("real") == 5 and tr.rate("real") == 0.75
+    tr2 = SuccessTracker(["real"], window=4)
+    tr2.load_state_dict(tr.state_dict())
+    assert tr2.history == tr.history
+    with pytest.raises(ValueError, match="unknown agent"):
+        tr.update("sim0", True)
