@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from pathlib import Path
@@ -82,6 +83,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
+    load_before = os.getloadavg()
     rows = [
         bench("paper", SuctionNet("paper", heightmap_size=224), 224, 0, args.reps, args.device),
         bench("paper", SuctionNet("paper", heightmap_size=224), 224, 3, args.reps, args.device),
@@ -93,7 +95,9 @@ def main() -> None:
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
     result = {"benchmark": "bench_agent_speed", "machine": {**machine_info(), "cuda": gpu},
               "device": args.device,
-              "note": "shared 2-core CPU: other jobs ran at the same time; see min/max spread",
+              "note": "shared CPU: other jobs ran at the same time (see load_average and the "
+                      "min/max spread); timings are upper bounds for an idle machine",
+              "load_average_1_5_15min": {"before": load_before, "after": os.getloadavg()},
               "results": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))

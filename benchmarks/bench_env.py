@@ -105,11 +105,15 @@ def main() -> None:
             results.append(r)
             print(f"{mode:8s} {stream:6s} {r['picks_per_s']:7.2f} picks/s  "
                   f"success {r['success_rate']:.2f}  observe {1000 * r['observe_s']:.1f} ms")
+    info = machine()
+    info["load_average_at_end"] = os.getloadavg()
+    info["note"] = ("shared machine: a load average above the core count means other jobs ran "
+                    "during the measurement and the figures are pessimistic")
     payload = {
         "benchmark": "bench_env",
         "config": "SimUR5Env paper set-up: 224x224 at 0.002 m/px, 10 cubes of 5 cm",
         "targets_picks_per_s": {"fast": 25.0, "faithful": 2.5},
-        "machine": machine(),
+        "machine": info,
         "results": results,
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

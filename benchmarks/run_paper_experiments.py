@@ -2,17 +2,18 @@
 
     python benchmarks/run_paper_experiments.py                  # all three, seeds 0 1 2
     python benchmarks/run_paper_experiments.py --only num_sim --seeds 0 1 2 3
-    python benchmarks/run_paper_experiments.py --preset smoke --out /tmp/x   # quick check
+    python benchmarks/run_paper_experiments.py --preset smoke --out /tmp/x --runs /tmp/x/runs
 
 1. sim-and-real (CSAR, 3 sim + 1 real) vs sim-to-real (real alone), both from the model
-   pre-trained to 0.5 (paper Fig. 4);
+   pre-trained to 0.5 (paper Fig. 4), plus the shared-replay baseline (one agent);
 2. 1 / 2 / 3 sim agents + 1 real (paper Fig. 5: ~260 / 240 / 140 steps to 80 %);
 3. pre-training to 0.3 / 0.5 / 0.7 / 0.9 before CSAR with 3 sim (paper Fig. 6: 0.5 best).
 
 Runs shared between experiments (3 sim + 1 real at 0.5) are run once (``--runs``); one sim-only
 pre-training is cached and reused by all. Every study can be interrupted and restarted: finished
 runs are skipped, interrupted ones resumed. Writes benchmarks/results/csar_{sim_to_real,num_sim,
-pretrain}.{json,csv,png} and prints the tables.
+pretrain}.{json,csv,png} and prints the tables. Beyond the paper: ``--only num_sim_more`` (1, 2,
+3, 5, 7 sim) and ``--only topology`` (star / complete / ring / line x CTA / ATC).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ EXPERIMENTS = {
     "sim_to_real": ("csar_sim_to_real", "Sim-and-real (CSAR) vs sim-to-real", {
         "sim-and-real (3 sim + 1 real)": _variant(),
         "sim-to-real (real alone)": _variant("sim_to_real"),
+        "shared replay (1 agent, 3 sim + real)": _variant("shared_replay"),
     }),
     "num_sim": ("csar_num_sim", "CSAR: number of sim agents", {
         f"{n} sim + 1 real": _variant(num_sim=n) for n in (1, 2, 3)
@@ -44,17 +46,29 @@ EXPERIMENTS = {
     "pretrain": ("csar_pretrain", "CSAR (3 sim + 1 real): sim pre-training level", {
         f"pre-trained to {lv}": _variant(level=lv) for lv in (0.3, 0.5, 0.7, 0.9)
     }),
+    # beyond the paper (not run by default)
+    "num_sim_more": ("csar_num_sim_more", "CSAR: more sim agents", {
+        f"{n} sim + 1 real": _variant(num_sim=n) for n in (1, 2, 3, 5, 7)
+    }),
+    "topology": ("csar_topology", "CSAR (3 sim + 1 real): topology and order", {
+        f"{t} {o.upper()}": [*_variant(), *([] if (t, o) == ("star", "cta") else [  # = default
+            f"consensus.topology={t}", f"consensus.order={o}"])]
+        for t in ("star", "complete", "ring", "line") for o in ("cta", "atc")
+    }),
 }
+PAPER = ["sim_to_real", "num_sim", "pretrain"]
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--only", nargs="*", choices=list(EXPERIMENTS), default=list(EXPERIMENTS))
+    p.add_argument("--only", nargs="*", choices=list(EXPERIMENTS), default=PAPER,
+                   help="experiments to run (default: the paper's three)")
     p.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
     p.add_argument("--preset", default="default", help="csar preset (default | smoke)")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     p.add_argument("--runs", default=str(REPO / "runs" / "paper"), help="run folders")
-    p.add_argument("overrides", nargs="*", help="csar config overrides, e.g. total_steps=200")
+    p.add_argument("--set", nargs="*", default=[], dest="overrides", metavar="KEY=VALUE",
+                   help="csar config overrides, e.g. --set total_steps=200 agent.lr=5e-4")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     for key in args.only:
@@ -66,6 +80,7 @@ def main(argv=None) -> int:
                             title=title, runs_dir=args.runs)
         print(f"\n== {title} ({len(args.seeds)} seeds) -> {Path(args.out) / name}.json")
         print(format_study(results), flush=True)
+        print(format_study(results, markdown=True), flush=True)
     return 0
 
 

@@ -22,7 +22,7 @@ CSAR_CONFIG = Path(__file__).resolve().parent / "config" / "csar"
 @hydra.main(config_path="config/ablate_pretrain", config_name="config", version_base=None)
 def main(cfg: DictConfig) -> None:
     levels = [float(lv) for lv in cfg.levels]
-    variants = {f"pre-trained to {lv:.1f}": [f"pretrain.level={lv}"] for lv in levels}
+    variants = {f"pre-trained to {lv:g}": [f"pretrain.level={lv}"] for lv in levels}
     results = run_study("csar_pretrain", variants, config_dir=CSAR_CONFIG, seeds=cfg.seeds,
                         out_dir=cfg.out_dir, preset=cfg.csar_preset,
                         overrides=cfg.csar_overrides, title="CSAR: sim pre-training level")

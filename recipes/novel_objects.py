@@ -9,12 +9,13 @@ Results: <out_dir>/csar_novel_objects.{json,csv,png} (greedy success per object 
 """
 
 import csv
+import inspect
 from pathlib import Path
 
 import hydra
 import numpy as np
 import torch
-from hydra.utils import instantiate
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from csar_torchrl.training import build_agents, run_experiment, write_json
@@ -38,9 +39,16 @@ def main(cfg: DictConfig) -> None:
         if not (run / "final.pt").is_file():
             run_experiment(csar_cfg)
     state = load_final_agent_state(run, "real")
+    env_name = cfg.eval_env
+    if env_name == "auto":  # the real env, if it can place other objects; else the sim env
+        target = get_class(csar_cfg.env.real._target_)
+        env_name = "real" if cfg.object_set_key in inspect.signature(target).parameters else "sim"
+        if env_name == "sim":
+            print(f"{target.__name__} has no {cfg.object_set_key!r} argument: evaluating the real "
+                  "agent in the sim env (same heightmap grid) on each object set")
     results = {}
     for object_set in cfg.object_sets:
-        env_cfg = OmegaConf.merge(csar_cfg.env.real, {cfg.object_set_key: object_set})
+        env_cfg = OmegaConf.merge(csar_cfg.env[env_name], {cfg.object_set_key: object_set})
         env = instantiate(env_cfg)
         (agent,) = build_agents(csar_cfg, env.action_spec, 1)
         agent.load_state_dict(state)
@@ -49,9 +57,11 @@ def main(cfg: DictConfig) -> None:
             for s in cfg.seeds]
         print(f"{object_set:<10} greedy success {np.mean(results[object_set]):.2f} "
               f"(seeds {list(cfg.seeds)}: {', '.join(f'{v:.2f}' for v in results[object_set])})")
+        env.close()
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "csar_novel_objects.json", {
-        "train_run": str(run), "num_picks": int(cfg.num_picks), "seeds": list(cfg.seeds),
+        "train_run": str(run), "eval_env": env_name, "num_picks": int(cfg.num_picks),
+        "seeds": list(cfg.seeds),
         "success": results, "mean": {k: float(np.mean(v)) for k, v in results.items()},
         "machine": machine_info()})
     with open(out / "csar_novel_objects.csv", "w", newline="") as f:

@@ -1,7 +1,7 @@
 """Consensus across processes or machines with ``torch.distributed``: one agent per rank.
 
-Each rank holds one agent. A mix all-gathers every rank's flat parameter buffer (one
-``all_gather`` per dtype/device) and applies the rank's own row of ``W = I - L``::
+Each rank holds one agent. A mix all-gathers every rank's flat parameter buffer (in chunks of
+``chunk_numel`` elements) and applies the rank's own row of ``W = I - L``::
 
     psi_r <- sum_k (W ** steps)_rk psi_k
 
@@ -205,6 +205,8 @@ class DistributedConsensusMixer:
         group (ProcessGroup, optional): default the default group.
         timeout_s (float, optional): give the mixer its own group with this collective timeout
             (seconds); default: the group's timeout (``init_consensus_process_group``'s).
+        chunk_numel (int): elements per all_gather (default 2**20): a mix is a few collectives
+            over chunks, each rank keeps only an M x chunk receive buffer.
 
     Raises:
         ConsensusPeerError: from :meth:`mix` when a peer died, hung past the timeout or cannot
@@ -226,7 +228,10 @@ class DistributedConsensusMixer:
         steps: int = 1,
         group=None,
         timeout_s: float | None = None,
+        chunk_numel: int = 1 << 20,
     ) -> None:
+        if chunk_numel < 1:
+            raise ValueError(f"chunk_numel must be >= 1, got {chunk_numel}.")
         if not dist.is_available() or not dist.is_initialized():
             raise ValueError(
                 "torch.distributed is not initialised. Fix: call "
@@ -257,8 +262,10 @@ class DistributedConsensusMixer:
         )
         self._check_same_on_all_ranks(topology)
         self.topology = topology
-        self._gathered = {
-            k: torch.empty(self._num_agents, f.shape[1], dtype=f.dtype, device=f.device)
+        self.chunk_numel = int(chunk_numel)
+        self._recv = {  # receive buffer for one chunk of every rank: M x chunk
+            k: torch.empty(self._num_agents * min(self.chunk_numel, max(1, f.shape[1])),
+                           dtype=f.dtype, device=f.device)
             for k, f in self._local.flat_buffers.items()
         }
         self._w_cache: dict = {}
@@ -361,22 +368,33 @@ class DistributedConsensusMixer:
         if w_row is None:
             w_row = mixing_matrix_power(topo, self.steps)[self.rank].view(1, -1)
             self._w_cache = {key: w_row}
+        m = self._num_agents
         for k, flat in self._local.flat_buffers.items():
-            gathered = self._gathered[k]
-            t0 = time.monotonic()
-            try:
-                _all_gather_flat(gathered.view(-1), flat.view(-1), group=self.group)
-            except Exception as e:  # noqa: BLE001 - DistBackendError, DistNetworkError, ...
-                raise ConsensusPeerError(
-                    f"rank {self.rank}/{self._num_agents}: consensus all_gather failed after "
-                    f"{time.monotonic() - t0:.1f} s (timeout {self._timeout_text()}) at mix "
-                    f"{self.num_mixes}: a peer process died, hung or is unreachable. The process "
-                    "group is unusable now: stop this process and restart the job (torchrun "
-                    "--max-restarts resumes from the last checkpoints). Cause: "
-                    f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
-                ) from e
-            torch.mm(w_row.to(device=flat.device, dtype=flat.dtype), gathered, out=flat)
+            recv, n = self._recv[k], flat.shape[1]
+            w = w_row.to(device=flat.device, dtype=flat.dtype)
+            # Chunked (pipelines better than one huge collective and needs only M x chunk of
+            # memory): gather chunk c of every rank, then overwrite our own chunk c with
+            # sum_k w_rk psi_k[c] -- later chunks are still untouched.
+            for c0 in range(0, n, self.chunk_numel):
+                c1 = min(n, c0 + self.chunk_numel)
+                gathered = recv[: m * (c1 - c0)].view(m, c1 - c0)
+                self._gather(gathered, flat[0, c0:c1])
+                torch.mm(w, gathered, out=flat[:, c0:c1])
         self.num_mixes += 1
+
+    def _gather(self, out: torch.Tensor, mine: torch.Tensor) -> None:
+        t0 = time.monotonic()
+        try:
+            _all_gather_flat(out.view(-1), mine, group=self.group)
+        except Exception as e:  # noqa: BLE001 - DistBackendError, DistNetworkError, ...
+            raise ConsensusPeerError(
+                f"rank {self.rank}/{self._num_agents}: consensus all_gather failed after "
+                f"{time.monotonic() - t0:.1f} s (timeout {self._timeout_text()}) at mix "
+                f"{self.num_mixes}: a peer process died, hung or is unreachable. The process "
+                "group is unusable now: stop this process and restart the job (torchrun "
+                "--max-restarts resumes from the last checkpoints). Cause: "
+                f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+            ) from e
 
     def _timeout_text(self) -> str:
         return f"{self.timeout_s:g} s" if self.timeout_s is not None else "of the process group"

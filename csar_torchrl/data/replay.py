@@ -22,6 +22,8 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 
+from csar_torchrl.atomic_io import fsync_dir
+
 __all__ = [
     "EMPTY_MARKER",
     "TRANSITION_KEYS",
@@ -162,8 +164,4 @@ def dump_replay_atomic(buffer: TensorDictReplayBuffer, path: str | os.PathLike) 
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    fsync_dir(path.parent)

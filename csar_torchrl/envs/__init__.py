@@ -37,4 +37,15 @@ __all__ = [
     "Workspace",
     "make_reward",
     "project_to_heightmap",
+    "RealUR5Env",
 ]
+
+
+def __getattr__(name: str):
+    # RealUR5Env lives in envs.real (drivers, safety, calibration); imported on first use so that
+    # `import csar_torchrl.envs` stays light and free of import cycles.
+    if name == "RealUR5Env":
+        from csar_torchrl.envs.real import RealUR5Env
+
+        return RealUR5Env
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

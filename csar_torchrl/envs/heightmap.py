@@ -233,9 +233,11 @@ def fill_holes(
     """Fill unobserved cells, growing inwards from well-supported edges.
 
     A hole with at least ``min_neighbors`` observed 8-neighbours takes the *lowest* of them
-    (and its colour); this repeats, so sampling gaps inside a surface close at once while
-    occlusion shadows (the table hidden behind a tall object, bordered by the object on one
-    side only) fill from the table side and never grow the object. Cells still empty after
+    (and its colour); this repeats, so sampling gaps inside a surface close at once and
+    occlusion shadows (the table hidden behind a tall object) mostly fill from the table side.
+    Where a shadow cell's only observed neighbours belong to the object (a narrow shadow in a
+    concave corner) the object can grow by a few cells into it; use ``fill=False`` in the real
+    projector for accuracy measurements. Cells still empty after
     ``max_iterations`` rounds get height 0 (table) and black colour.
 
     Args:

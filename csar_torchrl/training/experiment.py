@@ -19,6 +19,7 @@ from __future__ import annotations
 import fcntl
 import os
 import random
+import shutil
 import time
 from collections.abc import Mapping, Sequence
 from functools import partial
@@ -234,6 +235,8 @@ def train(
     if bar is not None:
         bar.close()
     loop.close()
+    if cfg.checkpoint.get("clean_on_finish", False):
+        shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
 
     save_checkpoint(run_dir / "final.pt", {
         "agents": [a.state_dict() for a in agents], "names": list(layout.names),
@@ -306,7 +309,8 @@ def ensure_pretrained(cfg: DictConfig, level: float) -> tuple[dict[str, Any], di
             (cache / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(parts)))
             levels = sorted({float(lv) for lv in cfg.pretrain.levels if float(lv) <= level}
                             | {level})
-            summary = train(cfg, strategy="sim_only", run_dir=cache,
+            keep = OmegaConf.merge(cfg, {"checkpoint": {"clean_on_finish": False}})
+            summary = train(keep, strategy="sim_only", run_dir=cache,
                             total_steps=int(cfg.pretrain.max_steps),
                             seed=int(cfg.pretrain.seed), levels=levels, level_dir=cache,
                             agent_overrides=cfg.pretrain.agent,

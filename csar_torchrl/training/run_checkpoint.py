@@ -15,30 +15,12 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from csar_torchrl.atomic_io import atomic_write, fsync_dir, fsync_tree
 from csar_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
 
 __all__ = ["RunCheckpointer"]
 
 _LATEST = "LATEST"
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_tree(path: Path) -> None:
-    for root, _, files in os.walk(path):
-        for f in files:
-            fd = os.open(os.path.join(root, f), os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-        _fsync_dir(Path(root))
 
 
 class RunCheckpointer:
@@ -92,7 +74,7 @@ class RunCheckpointer:
         save_checkpoint(tmp / "state.pt", {"step": int(step), **state})
         for k, agent in enumerate(agents):
             agent.dump_replay(tmp / f"replay_{k}")
-        _fsync_tree(tmp)
+        fsync_tree(tmp)
         if final.exists():  # the same step saved again (after a resume): replace it
             old = self.directory / f".old-{name}-{os.getpid()}"
             os.replace(final, old)
@@ -100,14 +82,8 @@ class RunCheckpointer:
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, final)
-        _fsync_dir(self.directory)
-        ptr_tmp = self.directory / f".{_LATEST}.tmp-{os.getpid()}"
-        with open(ptr_tmp, "w") as f:
-            f.write(name)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(ptr_tmp, self.directory / _LATEST)
-        _fsync_dir(self.directory)
+        fsync_dir(self.directory)
+        atomic_write(self.directory / _LATEST, lambda f: f.write(name), binary=False)
         self._prune(keep_name=name)
         return final
 

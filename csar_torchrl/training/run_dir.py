@@ -23,6 +23,8 @@ from typing import Any
 from omegaconf import OmegaConf
 from torchrl.record.loggers import Logger, get_logger
 
+from csar_torchrl.atomic_io import atomic_write
+
 __all__ = ["RunLogger", "prepare_run_dir", "register_resolvers", "write_json"]
 
 
@@ -92,15 +94,11 @@ def prepare_run_dir(
 
 def write_json(path: str | os.PathLike, obj: Any) -> Path:
     """Writes ``obj`` as indented JSON, atomically (temp file + rename)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w") as f:
+    def write(f) -> None:
         json.dump(obj, f, indent=2, sort_keys=True)
         f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+
+    return atomic_write(path, write, binary=False)
 
 
 def _truncate_csv(folder: Path, max_step: int) -> None:

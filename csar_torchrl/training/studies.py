@@ -12,10 +12,12 @@ step: mean, +-1 std and min-max over seeds).
 from __future__ import annotations
 
 import csv
+import fcntl
 import json
 import os
 import platform
 import re
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -104,6 +106,21 @@ def aggregate_runs(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str,
     return out
 
 
+def _run_one(config_dir, preset, overrides, seed, run_dir, recipe) -> dict[str, Any]:
+    """One (variant, seed): reuse its metrics.json, resume it, or run it; errors are recorded."""
+    metrics = run_dir / "metrics.json"
+    if metrics.is_file():
+        return json.loads(metrics.read_text())
+    resume = (run_dir / "checkpoints" / "LATEST").is_file()
+    cfg = compose_csar_config(config_dir, preset=preset, overrides=[
+        *overrides, f"seed={seed}", f"run_dir={run_dir}", f"resume={str(resume).lower()}"])
+    try:
+        return run_experiment(cfg, recipe=recipe)
+    except RuntimeError as err:  # e.g. a pre-training level never reached, a robot fault
+        print(f"run {run_dir} failed: {type(err).__name__}: {err}", file=sys.stderr, flush=True)
+        return {"error": f"{type(err).__name__}: {err}"}
+
+
 def run_study(
     name: str,
     variants: Mapping[str, Sequence[str]],
@@ -141,22 +158,35 @@ def run_study(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    runs: dict[str, list[dict[str, Any]]] = {}
+    jobs = []
     for label, var in variants.items():
-        runs[label] = []
         for seed in seeds:
             name_ = ",".join(sorted(var)) if runs_dir is not None else label
             run_dir = (Path(runs_dir) if runs_dir is not None else out_dir) / re.sub(
                 r"[^A-Za-z0-9_.,=-]+", "_", name_) / f"seed{seed}"
-            done = run_dir / "metrics.json"
-            if done.is_file():
-                runs[label].append(json.loads(done.read_text()))
+            jobs.append((label, var, seed, run_dir))
+    done: dict[Path, dict[str, Any]] = {}
+    # two passes: first skip runs another process is running (its lock is held), then wait
+    for blocking in (False, True):
+        for _label, var, seed, run_dir in jobs:
+            if run_dir in done:
                 continue
-            resume = (run_dir / "checkpoints" / "LATEST").is_file()
-            cfg = compose_csar_config(config_dir, preset=preset, overrides=[
-                *overrides, *var, f"seed={seed}", f"run_dir={run_dir}",
-                f"resume={str(resume).lower()}"])
-            runs[label].append(run_experiment(cfg, recipe=recipe))
+            run_dir.parent.mkdir(parents=True, exist_ok=True)
+            with open(run_dir.with_suffix(".lock"), "w") as lock:
+                try:
+                    fcntl.flock(lock, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+                except BlockingIOError:
+                    continue
+                done[run_dir] = _run_one(config_dir, preset, [*overrides, *var], seed, run_dir,
+                                         recipe)
+    runs: dict[str, list[dict[str, Any]]] = {label: [] for label in variants}
+    errors = []
+    for label, _, seed, run_dir in jobs:
+        if "error" in done[run_dir]:
+            errors.append({"variant": label, "seed": seed, "error": done[run_dir]["error"]})
+        else:
+            runs[label].append(done[run_dir])
+    runs = {k: v for k, v in runs.items() if v}
     results = {
         "study": name,
         "variants": {label: list(v) for label, v in variants.items()},
@@ -166,6 +196,7 @@ def run_study(
         "aggregate": aggregate_runs(runs),
         "runs": {label: [{k: v for k, v in s.items() if k != "history"} | {
             "real_success": s["history"][s["main"]]} for s in ss] for label, ss in runs.items()},
+        "errors": errors,
         "machine": machine_info(),
         "study_wall_time_s": time.time() - t0,
     }
@@ -190,14 +221,24 @@ def run_study(
     return results
 
 
-def format_study(results: Mapping[str, Any]) -> str:
-    """A printable table: variant, seeds reaching the threshold, steps to it, final success."""
-    rows = [f"{'variant':<28} {'reached':>7} {'steps to 80% (mean+-std)':>26} "
-            f"{'final success':>15}"]
+def format_study(results: Mapping[str, Any], *, markdown: bool = False) -> str:
+    """A printable table: variant, seeds reaching the threshold, steps to it, final success.
+
+    ``markdown=True`` gives a Markdown table (used for docs/csar.md).
+    """
+    head = ["variant", "seeds at 80 %", "steps to 80 % (mean +- std, reached seeds)",
+            "steps to 80 % (per seed)", "final success", "mean success"]
+    rows = []
     for label, a in results["aggregate"].items():
         st = a["steps_to_threshold_reached"]
         steps = "-" if st["mean"] is None else f"{st['mean']:.0f} +- {st['std']:.0f}"
-        fs = a["final_success"]
-        rows.append(f"{label:<28} {a['reached']:>7} {steps:>26} "
-                    f"{fs['mean']:>8.2f} +- {fs['std']:.2f}")
-    return "\n".join(rows)
+        per = ", ".join("-" if v is None else str(v) for v in a["steps_to_threshold"])
+        fs, ms = a["final_success"], a["mean_success"]
+        rows.append([label, a["reached"], steps, per, f"{fs['mean']:.2f} +- {fs['std']:.2f}",
+                     f"{ms['mean']:.2f} +- {ms['std']:.2f}"])
+    if markdown:
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *rows, strict=True)]
+    return "\n".join("  ".join(str(x).ljust(w) for x, w in zip(r, widths, strict=True))
+                     for r in [head, *rows])

@@ -58,7 +58,7 @@ def worker(rank: int, world: int, port: int, out_dir: str, mode: str, timeout: f
     init_consensus_process_group(rank=rank, world_size=world, master_port=port, timeout_s=60)
     net = make_net(rank)
     opt = torch.optim.SGD(net.parameters(), lr=0.05, momentum=0.9)
-    mixer = DistributedConsensusMixer(net, Topology.ring(world))
+    mixer = DistributedConsensusMixer(net, Topology.ring(world), chunk_numel=16)  # 5 chunks
     step = 0
     for order, n in schedule():
         hook = ConsensusHook(mixer, order=order)

@@ -96,15 +96,19 @@ def test_q_actor_greedy_is_argmax_row_major():
 
 
 def test_egreedy_anneals_and_mask_is_respected():
+    torch.manual_seed(0)
     net = SuctionNet("lite", heightmap_size=16, lite_width=4).eval()
-    greedy, policy, egreedy = make_policies(
-        net, action_spec=Categorical(256), eps_init=0.5, eps_end=0.1, annealing_num_steps=4,
-        use_action_mask=True,
-    )
+    _, _, egreedy = make_policies(net, action_spec=Categorical(256), eps_init=0.5, eps_end=0.1,
+                                  annealing_num_steps=4)
     assert float(egreedy.eps) == pytest.approx(0.5)
+    egreedy.step()
+    assert float(egreedy.eps) == pytest.approx(0.4)
     for _ in range(10):
         egreedy.step()
     assert float(egreedy.eps) == pytest.approx(0.1)
+    # eps = 1: every action random, and every one inside the mask
+    greedy, policy, _ = make_policies(net, action_spec=Categorical(256), eps_init=1.0,
+                                      eps_end=1.0, use_action_mask=True)
     mask = torch.zeros(256, dtype=torch.bool)
     mask[[3, 77, 200]] = True
     color, depth = _obs((), 16)
@@ -113,8 +117,11 @@ def test_egreedy_anneals_and_mask_is_respected():
         for _ in range(25):
             td = TensorDict(color_heightmap=color, depth_heightmap=depth, action_mask=mask)
             seen.add(int(policy(td)["action"]))
-    assert seen <= {3, 77, 200}
-    assert len(seen) > 1  # some random actions among the allowed pixels
+    assert seen == {3, 77, 200}  # P(missing one of 3 in 25 uniform draws) < 1e-4
+    # the greedy actor's argmax respects the mask too
+    with torch.no_grad():
+        td = greedy(TensorDict(color_heightmap=color, depth_heightmap=depth, action_mask=mask))
+    assert int(td["action"]) in {3, 77, 200}
 
 
 def test_make_q_actor_rejects_onehot():

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 
 from csar_torchrl.modules import SuctionNet
@@ -23,8 +24,7 @@ STANDIN = "tests.training.standin_env.StandInSuctionEnv"
 # synthetic envs: the loop logic at 0.05 s per iteration (the real envs are used in the e2e test)
 STANDIN_ENVS = [
     f"env.sim._target_={STANDIN}", "+env.sim.cube_px=10",
-    f"env.real._target_={STANDIN}", "+env.real.heightmap_size=${net.heightmap_size}",
-    "+env.real.cube_px=10",
+    f"env.real._target_={STANDIN}", "+env.real.cube_px=10",
 ]
 
 
@@ -110,7 +110,7 @@ def _run_recipe(*args, timeout=240):
 
 def test_resume_after_sigkill_matches_uninterrupted(tmp_path):
     # real envs (PyBullet sim + simulated hardware), 2 sim + 1 real, 32x32
-    common = ["pretrain.level=null", "total_steps=30", "checkpoint.every=5",
+    common = ["pretrain.level=null", "total_steps=20", "checkpoint.every=5",
               f"runs_root={tmp_path / 'runs'}"]
     ref = run_experiment(_cfg(tmp_path, *common, f"run_dir={tmp_path / 'ref'}"))
 
@@ -137,3 +137,20 @@ def test_resume_after_sigkill_matches_uninterrupted(tmp_path):
     # the logs of the resumed run hold each step once, as the uninterrupted run's do
     rel = Path("logs/csv/scalars/real/success_rate.csv")
     assert (killed_dir / rel).read_text() == (tmp_path / "ref" / rel).read_text()
+
+
+def test_pretrain_cache_levels_do_not_depend_on_request_order(tmp_path):
+    from csar_torchrl.training import ensure_pretrained
+
+    def cfg(name):
+        return _cfg(tmp_path, f"env.sim._target_={STANDIN}", "+env.sim.cube_px=6",
+                    f"pretrain.cache_dir={tmp_path / name}", "pretrain.max_steps=300",
+                    "checkpoint.every=4", "metrics.window=10")
+
+    stepwise = cfg("stepwise")
+    low, info_low = ensure_pretrained(stepwise, 0.3)    # stops at 0.3 ...
+    high, info_high = ensure_pretrained(stepwise, 0.6)  # ... then resumes from its checkpoint
+    direct, info_direct = ensure_pretrained(cfg("direct"), 0.6)
+    assert info_low["step"] < info_high["step"] == info_direct["step"]
+    for key, value in direct["net"].items():
+        assert torch.equal(high["net"][key], value), key

@@ -2,6 +2,7 @@
 
 import collections
 
+import numpy as np
 import pytest
 import torch
 from torchrl.envs.utils import step_mdp
@@ -150,6 +151,7 @@ def test_bad_arguments_are_explained():
 def test_tiny_config_learns_above_random():
     """Bounded learning check: 150 steps, windowed success well above the random rate."""
     torch.manual_seed(0)
+    np.random.seed(0)  # PrioritizedSampler samples with NumPy's global RNG
     env = CubeStandInEnv(H, num_cubes=3)
     env.set_seed(0)
     random_rate = env.random_success_rate()  # 27 / 256 ~ 0.105

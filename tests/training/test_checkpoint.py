@@ -154,3 +154,15 @@ def test_memmap_agent_checkpoint(tmp_path):
     assert len(other.replay_buffer) == 3
     assert torch.equal(other.replay_buffer[torch.arange(3)]["color_heightmap"],
                        agent.replay_buffer[torch.arange(3)]["color_heightmap"])
+
+
+def test_checkpoint_before_any_transition(tmp_path):
+    env = CubeStandInEnv(H)
+    agent = _agent(env)
+    save_agent_checkpoint(tmp_path / "ck", agent)
+    other = _agent(env)
+    _steps(other, env, 0, 2)  # has data; loading the empty checkpoint must empty it
+    load_agent_checkpoint(tmp_path / "ck", other)
+    assert len(other.replay_buffer) == 0 and other.step == 0
+    with pytest.raises(RuntimeError, match="add"):
+        other.backward()

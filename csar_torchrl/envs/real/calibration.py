@@ -23,9 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +31,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from csar_torchrl.atomic_io import atomic_write
 from csar_torchrl.envs.camera import CameraIntrinsics
 from csar_torchrl.envs.real.interfaces import intrinsics_from_dict, intrinsics_to_dict
 from csar_torchrl.envs.real.lens import distort_image
@@ -81,20 +80,9 @@ class CameraCalibration:
 
     def save(self, path) -> Path:
         """Write JSON atomically (temp file in the same folder, fsync, ``os.replace``)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(self.to_dict(), f, indent=2)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return path
+        return atomic_write(
+            path, lambda f: json.dump(self.to_dict(), f, indent=2), binary=False
+        )
 
     @classmethod
     def load(cls, path) -> CameraCalibration:

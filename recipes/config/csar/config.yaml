@@ -28,7 +28,7 @@ env:
     heightmap_resolution: ${div:0.448,${net.heightmap_size}}
     camera_resolution: [320, 180]   # paper's Kinect: 1280x720 (~10x slower to render here)
     reality_gap: 1.0       # RealityGap scale: 0 none, 1 default (6.5 cm cubes, lens, noise, ...)
-    num_objects: 10
+    num_objects: 6         # 10 cubes of 6.5 cm at 64x64: the robot reset finds no free spot
 
 net:
   _target_: csar_torchrl.modules.SuctionNet
@@ -42,11 +42,11 @@ agent:                    # PixelDQNAgent kwargs
   momentum: 0.9
   eps_init: 0.5
   eps_end: 0.1
-  annealing_num_steps: 270
+  annealing_num_steps: 100  # eps 0.5 -> 0.1 over the first 100 steps of each phase
   target_update: hard
   target_update_interval: 10
-  replay_capacity: 2000
-  batch_size: 4
+  replay_capacity: 300     # >= T; checkpoints dump the whole storage
+  batch_size: 8           # replayed transitions per step (+ the newest one)
   prioritized: true
   reward_scale: 5.0e-4    # 2000 -> 1 inside the Huber loss
 
@@ -62,7 +62,8 @@ pretrain:
   levels: [0.3, 0.5, 0.7, 0.9]   # levels saved on the way (cached, reused by ablations)
   max_steps: 1500
   seed: 0                 # one pre-training shared by all seeds of a study
-  agent: {}               # agent overrides during pre-training
+  agent:                  # agent overrides during pre-training
+    replay_capacity: 1500
   cache_dir: runs/pretrained
 
 metrics:
@@ -73,6 +74,7 @@ checkpoint:
   every: 50               # checkpoint (and deterministic env reset) every 50 steps
   keep: 2
   reset_envs: rebuild     # at checkpoints: rebuild (exact resume) | reseed | none (physical robot)
+  clean_on_finish: false  # delete checkpoints/ once the run has finished
 
 logger:
   backend: csv            # csv | tensorboard | wandb | none

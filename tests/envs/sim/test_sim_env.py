@@ -33,6 +33,13 @@ def test_paper_default_config_specs():
         td = env.reset()
         assert td["object_count"].item() == 10
         assert td["depth_heightmap"].max().item() == pytest.approx(0.05, abs=0.002)
+        for _ in range(2):  # centre picks, faithful mode: 2 mm pixels -> within 5 mm -> 2000
+            x, y, _ = env.object_positions()[0]
+            i, j = env.workspace.world_to_pixel(x, y)
+            td["action"] = torch.tensor(int(i) * 224 + int(j))
+            td = env.step(td)["next"]
+            assert td["suction_success"].item() and td["reward"].item() == 2000.0
+        assert td["object_count"].item() == 8
     finally:
         env.close()
 
@@ -81,14 +88,23 @@ def test_seed_determinism(motion):
     assert not torch.equal(a["depth_heightmap"][0], c["depth_heightmap"][0])
 
 
-def test_reseeding_a_used_env_replays_exactly(small_env):
-    small_env.set_seed(3)
-    first = small_env.reset()
-    small_env.rand_step(first)
-    small_env.set_seed(3)
-    again = small_env.reset()
-    assert torch.equal(first["color_heightmap"], again["color_heightmap"])
-    assert torch.equal(first["depth_heightmap"], again["depth_heightmap"])
+@pytest.mark.parametrize("motion", ["kinematic", "physics"])
+def test_reseeding_a_used_env_replays_exactly(motion):
+    env = SimUR5Env(**dict(SMALL, motion=motion))
+    try:
+        runs = []
+        for _ in range(2):
+            env.set_seed(3)
+            td = env.reset()
+            x, y, _ = env.object_positions()[0]
+            i, j = env.workspace.world_to_pixel(x, y)
+            td["action"] = torch.tensor(int(i) * 64 + int(j))
+            runs.append((td.clone(), env.step(td)["next"].clone()))
+        (r0, n0), (r1, n1) = runs
+        assert (r0 == r1).all() and (n0 == n1).all()
+        assert n0["suction_success"].item()
+    finally:
+        env.close()
 
 
 def test_serial_env_and_parallel_env_with_collector():

@@ -11,6 +11,8 @@ agent:
 pretrain:
   level: 0.3
   max_steps: 60
+  agent:
+    replay_capacity: 200
 metrics:
   window: 5
 checkpoint:

@@ -1,0 +1,545 @@
+"""Distributed CSAR: one agent and one robot per process, consensus over ``torch.distributed``.
+
+Every rank runs the CSAR iteration of :class:`~csar_torchrl.training.CSARLoop` for its own
+robot (the rank ``real_rank`` drives ``env.real``, every other rank a ``env.sim``), and the
+mixing step is a :class:`~csar_torchrl.consensus.DistributedConsensusMixer` over all ranks, in
+the same CTA / ATC order as the single-process loop::
+
+    CTA (the paper):  psi_r <- sum_k W_rk psi_k - alpha Gamma_r   (mix between backward and step)
+    ATC (diffusion):  psi_r <- sum_k W_rk (psi_k - alpha Gamma_k) (mix after the step)
+
+Run folder (rank 0 picks it and tells the others; across machines each node writes the folders
+of its own ranks under the same name)::
+
+    <run_dir>/dist_run.json           world size, robot of each rank (rank 0)
+    <run_dir>/config.yaml             the resolved config (rank 0)
+    <run_dir>/metrics.json            summary of all robots, gathered by rank 0 at the end
+    <run_dir>/plots/success.png       windowed success of every robot (rank 0)
+    <run_dir>/rank<r>/logs/           rank r's TorchRL logger (CSV: logs/csv/scalars/<robot>/...)
+    <run_dir>/rank<r>/train.log       rank r's events (start, resume step, checkpoints, faults)
+    <run_dir>/rank<r>/checkpoints/    rank r's atomic checkpoints (RunCheckpointer, one agent)
+    <run_dir>/rank<r>/metrics.json    rank r's own summary; final.pt its final agent
+
+Faults. Every collective of the training loop runs on a group with timeout ``dist.timeout_s``
+(default 300 s, above the slowest real-robot step). When a peer dies or hangs, the survivors
+get :class:`~csar_torchrl.consensus.ConsensusPeerError` within that timeout; :func:`main`
+logs it with the rank's latest checkpoint and exits with :data:`EXIT_PEER_FAILURE`. Checkpoints
+are written atomically, so they stay loadable whatever moment a process dies. A restart
+(``torchrun --max-restarts=k``, or ``resume=true``) resumes every rank from the same step: the
+newest checkpoint step that every rank holds (an ``all_reduce(MIN)`` of the ranks' latest steps;
+ranks checkpoint at the same steps, so they are at most one period apart and ``keep >= 2``
+guarantees that step is still on disk).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+from omegaconf import DictConfig, OmegaConf
+
+from csar_torchrl.consensus import (
+    ConsensusPeerError,
+    DistributedConsensusMixer,
+    init_consensus_process_group,
+)
+from csar_torchrl.consensus.distributed import _is_loopback, _loopback_interface
+from csar_torchrl.training.checkpoint import capture_rng_state, restore_rng_state, save_checkpoint
+from csar_torchrl.training.csar import CSARLoop, derive_seed
+from csar_torchrl.training.experiment import (
+    build_agents,
+    ensure_pretrained,
+    make_env,
+    seed_everything,
+)
+from csar_torchrl.training.metrics import SuccessTracker, windowed_success
+from csar_torchrl.training.plotting import plot_run
+from csar_torchrl.training.run_checkpoint import RunCheckpointer
+from csar_torchrl.training.run_dir import RunLogger, write_json
+from csar_torchrl.training.strategies import load_pretrained, make_topology
+
+__all__ = [
+    "EXIT_PEER_FAILURE",
+    "DistributedCSARRun",
+    "RankContext",
+    "main",
+    "rank_names",
+]
+
+EXIT_PEER_FAILURE = 3  # exit status of a rank whose peer died / hung (see main)
+_RUN_MARKER = "dist_run.json"
+
+
+def rank_names(world_size: int, real_rank: int | None) -> list[str]:
+    """The robot of each rank: ``"real"`` at ``real_rank``, ``"sim0"``, ``"sim1"``, ... elsewhere.
+
+    Examples:
+        >>> rank_names(3, 0)
+        ['real', 'sim0', 'sim1']
+        >>> rank_names(3, None)
+        ['sim0', 'sim1', 'sim2']
+    """
+    if real_rank is not None and not 0 <= int(real_rank) < world_size:
+        raise ValueError(
+            f"real_rank={real_rank} but the job has {world_size} ranks (0..{world_size - 1}). "
+            "Fix: set real_rank to the rank of the process on the robot's PC, or null for "
+            "sim-only."
+        )
+    names, k = [], 0
+    for r in range(world_size):
+        if real_rank is not None and r == int(real_rank):
+            names.append("real")
+        else:
+            names.append(f"sim{k}")
+            k += 1
+    return names
+
+
+class RankContext:
+    """Who this process is: rank, world size, local rank and torchrun attempt (from the env).
+
+    ``RANK`` / ``WORLD_SIZE`` / ``LOCAL_RANK`` are set by torchrun, or by hand for a launch
+    without it (one process per machine); ``TORCHELASTIC_RESTART_COUNT`` counts torchrun's
+    restarts (0 on the first attempt).
+    """
+
+    def __init__(self, environ: dict[str, str] | None = None) -> None:
+        env = os.environ if environ is None else environ
+        try:
+            self.rank = int(env["RANK"])
+            self.world_size = int(env["WORLD_SIZE"])
+        except KeyError as err:
+            raise ValueError(
+                f"{err.args[0]} is not set. Fix: launch with torchrun (torchrun "
+                "--nproc-per-node=M recipes/csar_distributed.py), or set RANK, WORLD_SIZE, "
+                "MASTER_ADDR and MASTER_PORT for each process."
+            ) from None
+        self.local_rank = int(env.get("LOCAL_RANK", self.rank))
+        self.attempt = int(env.get("TORCHELASTIC_RESTART_COUNT", "0"))
+        self.under_torchrun = "TORCHELASTIC_RUN_ID" in env
+
+
+def _device(cfg: DictConfig, ctx: RankContext) -> torch.device:
+    dev = str(cfg.get("device", "auto"))
+    if dev == "auto":
+        dev = f"cuda:{ctx.local_rank % torch.cuda.device_count()}" \
+            if torch.cuda.is_available() else "cpu"
+    device = torch.device(dev)
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    return device
+
+
+def _backend(cfg: DictConfig, device: torch.device) -> str:
+    backend = str(cfg.dist.get("backend", "auto"))
+    if backend == "auto":
+        return "nccl" if device.type == "cuda" else "gloo"
+    if backend == "nccl" and device.type != "cuda":
+        raise ValueError("dist.backend=nccl needs CUDA tensors. Fix: device=auto/cuda on a GPU "
+                         "machine, or dist.backend=gloo on CPU.")
+    return backend
+
+
+class _HostActions:
+    """An agent on a GPU whose ``act`` hands its actions back on the env's device (the CPU)."""
+
+    def __init__(self, agent: Any, device: str = "cpu") -> None:
+        self._agent, self._env_device = agent, device
+
+    def act(self, td, explore: bool = True):
+        return self._agent.act(td, explore=explore).to(self._env_device)
+
+    def __getattr__(self, name: str):
+        return getattr(self._agent, name)
+
+
+def _init_torchrun_process_group(ctx: RankContext, *, backend: str, timeout_s: float,
+                                 interface: str | None) -> None:
+    """The default group under torchrun, on a store prefix of its own for each restart.
+
+    torchrun's agent keeps one store across ``--max-restarts`` attempts, so a restarted
+    ``init_process_group("env://")`` reads the dead attempt's gloo addresses and fails with
+    "connectFullMesh failed ... Connect timeout" (torch 2.14.1, static and c10d rendezvous).
+    A ``PrefixStore`` per attempt (``TORCHELASTIC_RESTART_COUNT``) avoids the stale keys.
+    Interface rule as :func:`~csar_torchrl.consensus.init_consensus_process_group`.
+    """
+    if dist.is_initialized():
+        raise RuntimeError("a default process group already exists; start one run per process.")
+    addr, port = os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"])
+    if interface is None and _is_loopback(addr):
+        interface = _loopback_interface()
+    if interface is not None:
+        os.environ.setdefault("GLOO_SOCKET_IFNAME", interface)
+        os.environ.setdefault("NCCL_SOCKET_IFNAME", interface)
+    timeout = datetime.timedelta(seconds=timeout_s)
+    # the agent hosts the store (TORCHELASTIC_USE_AGENT_STORE=True), else worker rank 0 does
+    agent_store = os.environ.get("TORCHELASTIC_USE_AGENT_STORE") == str(True)
+    store = dist.TCPStore(addr, port, ctx.world_size, not agent_store and ctx.rank == 0,
+                          timeout, multi_tenant=not agent_store)
+    store = dist.PrefixStore(f"csar_torchrl/attempt_{ctx.attempt}", store)
+    dist.init_process_group(backend, store=store, rank=ctx.rank, world_size=ctx.world_size,
+                            timeout=timeout)
+
+
+def _pretrain_cfg(cfg: DictConfig) -> DictConfig:
+    # experiment.train (which ensure_pretrained runs) reads these single-process keys.
+    return OmegaConf.merge(cfg, {"num_sim": 1, "parallel_envs": False, "progress": False})
+
+
+class DistributedCSARRun:
+    """One rank of a distributed CSAR run; :meth:`run` trains it and returns its summary.
+
+    Args:
+        cfg: the ``csar_distributed`` recipe config (sections ``env``, ``net``, ``agent``,
+            ``consensus``, ``pretrain``, ``metrics``, ``checkpoint``, ``logger``, ``dist``,
+            ``fault``; keys ``seed``, ``total_steps``, ``real_rank``, ``device``, ...).
+
+    Keyword Args:
+        recipe: sub-folder of ``runs_root`` for run folders.
+        environ: the process environment (default ``os.environ``).
+
+    Examples:
+        >>> # on every rank (torchrun sets RANK, WORLD_SIZE, ...):
+        >>> # summary = DistributedCSARRun(cfg).run()
+    """
+
+    def __init__(self, cfg: DictConfig, *, recipe: str = "csar_distributed",
+                 environ: dict[str, str] | None = None) -> None:
+        self.cfg = cfg
+        self.recipe = recipe
+        self.ctx = RankContext(environ)
+        self.names = rank_names(self.ctx.world_size, cfg.get("real_rank"))
+        self.name = self.names[self.ctx.rank]
+        self.group = None
+        self.run_dir: Path | None = None
+        self.rank_dir: Path | None = None
+        self.checkpointer: RunCheckpointer | None = None
+        self.step = 0
+        self.log = logging.getLogger(f"csar_torchrl.distributed.rank{self.ctx.rank}")
+        self.log.setLevel(logging.INFO)
+        self.log.propagate = False
+        if not self.log.handlers:
+            h = logging.StreamHandler(sys.stderr)
+            h.setFormatter(logging.Formatter(
+                f"%(asctime)s [rank {self.ctx.rank} {self.name}] %(levelname)s %(message)s"))
+            self.log.addHandler(h)
+        if int(cfg.checkpoint.keep) < 2:
+            raise ValueError(
+                f"checkpoint.keep={cfg.checkpoint.keep}: distributed runs need >= 2 (a rank "
+                "killed while saving may be one checkpoint behind the others, and every rank "
+                "resumes from the newest step all ranks hold). Fix: checkpoint.keep=2."
+            )
+
+    # ------------------------------------------------------------------ collectives
+    def _collective(self, what: str, fn, *args, **kwargs):
+        t0 = time.monotonic()
+        try:
+            return fn(*args, group=self.group, **kwargs)
+        except ConsensusPeerError:
+            raise
+        except Exception as e:  # noqa: BLE001 - DistBackendError, DistNetworkError, ...
+            raise ConsensusPeerError(
+                f"rank {self.ctx.rank}/{self.ctx.world_size}: {what} failed after "
+                f"{time.monotonic() - t0:.1f} s (timeout {float(self.cfg.dist.timeout_s):g} s) "
+                f"at step {self.step}: a peer process died, hung or is unreachable. Cause: "
+                f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+            ) from e
+
+    def _gather_objects(self, what: str, obj: Any) -> list[Any]:
+        out = [None] * self.ctx.world_size
+        self._collective(what, dist.all_gather_object, out, obj)
+        return out
+
+    def _min_int(self, what: str, value: int) -> int:
+        t = torch.tensor([int(value)], dtype=torch.int64, device=self.device)
+        self._collective(what, dist.all_reduce, t, op=dist.ReduceOp.MIN)
+        return int(t.item())
+
+    # ------------------------------------------------------------------ set-up
+    def _init_process_group(self) -> None:
+        cfg = self.cfg.dist
+        if self.ctx.under_torchrun:
+            _init_torchrun_process_group(self.ctx, backend=self.backend,
+                                         timeout_s=float(cfg.init_timeout_s),
+                                         interface=cfg.get("interface"))
+        else:
+            init_consensus_process_group(
+                rank=self.ctx.rank, world_size=self.ctx.world_size, backend=self.backend,
+                timeout_s=float(cfg.init_timeout_s), interface=cfg.get("interface"),
+                master_addr=cfg.get("master_addr"), master_port=cfg.get("master_port"))
+        # the training loop's collectives time out after dist.timeout_s (a step), not init's
+        self.group = dist.new_group(timeout=datetime.timedelta(seconds=float(cfg.timeout_s)))
+
+    def _agree_run_dir(self) -> Path:
+        """Rank 0 picks (or finds, when resuming) the run folder; every rank gets its name."""
+        cfg, resume = self.cfg, self.resume
+        choice: dict[str, Any] = {}
+        if self.ctx.rank == 0:
+            try:
+                choice["run_dir"] = str(self._pick_run_dir(resume))
+            except (FileNotFoundError, ValueError) as e:
+                choice["error"] = f"{type(e).__name__}: {e}"
+        box = [choice]
+        self._collective("agreeing on the run folder", dist.broadcast_object_list, box, src=0)
+        choice = box[0]
+        if "error" in choice:
+            raise ValueError(f"rank 0 could not set up the run folder: {choice['error']}")
+        run_dir = Path(choice["run_dir"])
+        if self.ctx.rank == 0:
+            (run_dir / "plots").mkdir(parents=True, exist_ok=True)
+            (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+            write_json(run_dir / _RUN_MARKER, {
+                "world_size": self.ctx.world_size, "robots": self.names,
+                "real_rank": cfg.get("real_rank"), "backend": self.backend,
+                "attempt": self.ctx.attempt})
+        return run_dir
+
+    def _pick_run_dir(self, resume: bool) -> Path:
+        base = Path(self.cfg.runs_root) / self.recipe
+        if self.cfg.get("run_dir") is not None:
+            path = Path(self.cfg.run_dir)
+        elif resume:
+            runs = sorted((p for p in base.glob("*") if (p / _RUN_MARKER).is_file()),
+                          key=lambda p: (p / _RUN_MARKER).stat().st_mtime)
+            if not runs:
+                raise FileNotFoundError(
+                    f"resume=true but no distributed run under {base}. Fix: start without "
+                    "resume=true, or pass run_dir=<folder of the run to continue>.")
+            path = runs[-1]
+        else:
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            path, k = base / stamp, 1
+            while path.exists():
+                path, k = base / f"{stamp}-{k}", k + 1
+        marker = path / _RUN_MARKER
+        if resume and marker.is_file():
+            old = json.loads(marker.read_text())
+            if int(old["world_size"]) != self.ctx.world_size or old["robots"] != self.names:
+                raise ValueError(
+                    f"{path} was run with {old['world_size']} ranks {old['robots']}, this job "
+                    f"has {self.ctx.world_size} ranks {self.names}. Fix: resume with the same "
+                    "number of processes and real_rank, or start a new run_dir.")
+        return path
+
+    def _agree_resume_step(self) -> int:
+        """The newest checkpoint step every rank holds (0: start from scratch)."""
+        mine = (self.checkpointer.latest_step() or 0) if self.resume else 0
+        start = self._min_int("agreeing on the resume step", mine)
+        if self.resume:
+            steps = self._gather_objects("gathering checkpoint steps", mine)
+            self.log.info("resume: latest checkpoint step per rank %s -> every rank resumes "
+                          "from step %d", steps, start)
+        return start
+
+    # ------------------------------------------------------------------ the run
+    def run(self) -> dict[str, Any]:
+        """Trains this rank's agent for ``total_steps`` CSAR iterations; returns its summary."""
+        cfg, ctx = self.cfg, self.ctx
+        t0 = time.time()
+        torch.set_num_threads(int(cfg.get("num_threads", 1)))
+        self.device = _device(cfg, ctx)
+        self.backend = _backend(cfg, self.device)
+        self.resume = bool(cfg.get("resume", False)) or ctx.attempt > 0
+        total = int(cfg.total_steps)
+        every = int(cfg.checkpoint.every)
+        reset_envs = str(cfg.checkpoint.get("reset_envs", "rebuild"))
+
+        # pre-training before the process group: it may take longer than any timeout. On one
+        # machine the first rank pre-trains and the others wait on the cache's file lock.
+        init_state, pre_info = None, None
+        if cfg.pretrain.get("level") is not None:
+            init_state, pre_info = ensure_pretrained(_pretrain_cfg(cfg), float(cfg.pretrain.level))
+
+        self._init_process_group()
+        self.run_dir = self._agree_run_dir()
+        self.rank_dir = self.run_dir / f"rank{ctx.rank}"
+        self.rank_dir.mkdir(parents=True, exist_ok=True)
+        fh = logging.FileHandler(self.rank_dir / "train.log")
+        fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        self.log.addHandler(fh)
+        self.log.info("start: attempt %d, rank %d/%d drives %s, backend %s, device %s, run %s",
+                      ctx.attempt, ctx.rank, ctx.world_size, self.name, self.backend,
+                      self.device, self.run_dir)
+        self.checkpointer = RunCheckpointer(self.rank_dir / "checkpoints",
+                                            keep=int(cfg.checkpoint.keep))
+        start = self._agree_resume_step()
+        self.step = start
+
+        # this rank's robot and agent; seeds derived from (seed, rank)
+        seed = derive_seed(int(cfg.seed), ctx.rank)
+        seed_everything(seed)
+        env_cfg = cfg.env.real if self.name == "real" else cfg.env.sim
+        factory = partial(make_env, env_cfg)
+        env = factory(derive_seed(seed, 0, start))
+        agent = build_agents(cfg, env.action_spec, 1,
+                             agent_overrides={"device": str(self.device)})[0]
+        if init_state is not None:
+            load_pretrained(agent, init_state)
+        topology = make_topology(cfg.consensus.topology, ctx.world_size,
+                                 real_index=cfg.get("real_rank") or 0,
+                                 weights=cfg.consensus.weights)
+        mixer = DistributedConsensusMixer(
+            agent.net, topology, include_buffers=bool(cfg.consensus.include_buffers),
+            steps=int(cfg.consensus.get("steps", 1)), group=self.group)
+        mixer.timeout_s = float(cfg.dist.timeout_s)  # the group's timeout, for its error text
+        if init_state is not None:
+            sums = self._gather_objects("comparing pre-trained models", _checksum(agent))
+            if len(set(sums)) != 1:
+                raise ValueError(
+                    f"the ranks loaded different pre-trained models (checksums {sums}). Fix: "
+                    f"copy rank 0's pre-training cache ({pre_info['cache']}) to every machine.")
+        actor = agent if self.device.type == "cpu" else _HostActions(agent)
+        loop = CSARLoop([actor], envs=[env], names=[self.name], mixer=mixer,
+                        order=cfg.consensus.order, mix_every=int(cfg.consensus.every),
+                        env_factories=[factory])
+        window, threshold = int(cfg.metrics.window), float(cfg.metrics.threshold)
+        tracker = SuccessTracker([self.name], window=window, threshold=threshold)
+        rng = None
+        if start > 0:
+            folder = self.checkpointer.directory / RunCheckpointer._name(start)
+            if not (folder / "state.pt").is_file():
+                raise FileNotFoundError(
+                    f"rank {ctx.rank} has no checkpoint {folder} (the step every rank holds). "
+                    "Fix: keep checkpoint.keep >= 2, or start a new run_dir.")
+            state = self.checkpointer.load([agent], folder)
+            loop.load_state_dict(state["loop"])
+            tracker.load_state_dict(state["tracker"])
+            mixer.load_state_dict(state["mixer"])
+            rng = state["rng"]
+        logger = RunLogger(self.rank_dir, backend=cfg.logger.backend,
+                           exp_name=cfg.logger.exp_name,
+                           resume_step=start if self.resume else None)
+        loop.reset(seed, key=start)  # the env was just built with this boundary's seed
+        if rng is not None:
+            restore_rng_state(rng)
+
+        fault = cfg.get("fault") or {}
+        log_every = int(cfg.get("log_every", 10))
+        dis_every = int(cfg.metrics.get("disagreement_every", 10))
+        for step in range(start + 1, total + 1):
+            self.step = step
+            if (fault.get("kill_rank") is not None and int(fault.kill_rank) == ctx.rank
+                    and step == int(fault.kill_at_step)
+                    and ctx.attempt == int(fault.get("kill_on_attempt", 0))):
+                mode = str(fault.get("mode", "kill"))
+                self.log.warning("fault injection (fault.mode=%s) at step %d", mode, step)
+                _flush_logs(self.log)
+                if mode == "hang":  # alive but silent: the others must time out
+                    time.sleep(10 * float(cfg.dist.timeout_s))
+                os.kill(os.getpid(), signal.SIGKILL)
+            o = loop.step()[self.name]  # one CSAR iteration; the mix is a collective
+            tracker.update(self.name, o["success"] > 0.5)
+            scalars = {f"{self.name}/{k}": o[k] for k in ("success", "reward", "loss", "epsilon")}
+            scalars[f"{self.name}/success_rate"] = tracker.rate(self.name)
+            if dis_every > 0 and step % dis_every == 0:
+                scalars["consensus/disagreement"] = self._disagreement(mixer)
+            logger.log(scalars, step)
+            if log_every > 0 and (step % log_every == 0 or step == total):
+                self.log.info("step %d/%d: success rate %.2f, loss %.4g, eps %.2f", step, total,
+                              tracker.rate(self.name), o["loss"], o["epsilon"])
+            if step % every == 0 and step < total:
+                if reset_envs != "none":
+                    loop.reset(seed, key=step, rebuild=reset_envs == "rebuild")
+                self.checkpointer.save(step, {
+                    "loop": loop.state_dict(), "tracker": tracker.state_dict(),
+                    "mixer": mixer.state_dict(), "rng": capture_rng_state()}, [agent])
+                self.log.info("checkpoint step %d", step)
+        loop.close()
+
+        save_checkpoint(self.rank_dir / "final.pt", {
+            "agent": agent.state_dict(), "name": self.name, "rank": ctx.rank})
+        mine = {
+            "rank": ctx.rank, "robot": self.name, "steps": tracker.steps(self.name),
+            "history": [int(v) for v in tracker.history[self.name]],
+            "final_success": tracker.rate(self.name),
+            "steps_to_threshold": tracker.steps_to_threshold(self.name),
+            "param_checksum": _checksum(agent), "num_mixes": loop.num_mixes,
+            "resumed_from": start, "attempt": ctx.attempt, "wall_time_s": time.time() - t0,
+        }
+        write_json(self.rank_dir / "metrics.json", mine)
+        everyone = self._gather_objects("gathering the summaries", mine)
+        summary = {
+            "strategy": "sim_and_real_distributed", "world_size": ctx.world_size,
+            "robots": self.names, "real_rank": cfg.get("real_rank"),
+            "main": "real" if "real" in self.names else self.names[0],
+            "num_sim": sum(n != "real" for n in self.names), "seed": int(cfg.seed),
+            "steps": total, "window": window, "threshold": threshold,
+            "topology": cfg.consensus.topology, "order": cfg.consensus.order,
+            "backend": self.backend, "resumed_from": start, "attempt": ctx.attempt,
+            "history": {e["robot"]: e["history"] for e in everyone},
+            "final_success": {e["robot"]: e["final_success"] for e in everyone},
+            "steps_to_threshold": {e["robot"]: e["steps_to_threshold"] for e in everyone},
+            "param_checksum": [e["param_checksum"] for e in everyone],
+            "num_mixes": loop.num_mixes, "run_dir": str(self.run_dir),
+            "wall_time_s": time.time() - t0,
+        }
+        if pre_info is not None:
+            summary["pretrained"] = pre_info
+        if ctx.rank == 0:
+            curves = {n: windowed_success(h, window).tolist()
+                      for n, h in summary["history"].items()}
+            summary["plot"] = str(plot_run(
+                curves, self.run_dir / "plots" / "success.png", threshold=threshold,
+                title=f"distributed CSAR, {ctx.world_size} ranks, seed {cfg.seed}",
+                highlight=summary["main"]))
+            write_json(self.run_dir / "metrics.json", summary)
+        self.log.info("done: %d steps (resumed from %d), final success rate %.2f", total, start,
+                      tracker.rate(self.name))
+        self._collective("final barrier", dist.barrier)
+        dist.destroy_process_group()
+        return summary
+
+    def _disagreement(self, mixer: DistributedConsensusMixer) -> float:
+        """``||psi - mean_m psi_m||_2`` over all agents (as ``ConsensusMixer.disagreement``)."""
+        total = 0.0
+        for flat in mixer.flat_buffers.values():
+            f = flat.double()
+            mean = f.clone()
+            self._collective("disagreement all_reduce", dist.all_reduce, mean)
+            mean /= self.ctx.world_size
+            sq = ((f - mean) ** 2).sum().reshape(1)
+            self._collective("disagreement all_reduce", dist.all_reduce, sq)
+            total += float(sq.item())
+        return total ** 0.5
+
+
+def _checksum(agent: Any) -> float:
+    with torch.no_grad():
+        return float(sum(p.double().sum() for p in agent.net.parameters()))
+
+
+def _flush_logs(log: logging.Logger) -> None:
+    for h in log.handlers:
+        h.flush()
+    sys.stdout.flush()
+    sys.stderr.flush()
+
+
+def main(cfg: DictConfig, *, recipe: str = "csar_distributed") -> dict[str, Any]:
+    """Runs this rank; on a dead / hung peer logs a clear error and exits with status 3.
+
+    The exit skips Python's teardown (``os._exit``): a broken process group can block in its
+    destructor, and the run must never hang. The rank's checkpoints are complete on disk.
+    """
+    run = DistributedCSARRun(cfg, recipe=recipe)
+    try:
+        return run.run()
+    except ConsensusPeerError as e:
+        latest = run.checkpointer.latest() if run.checkpointer is not None else None
+        run.log.error(
+            "%s\nStopping rank %d (%s) at step %d. Latest checkpoint of this rank: %s. Restart "
+            "the job with the same command (torchrun --max-restarts=k does it automatically, "
+            "or add resume=true): every rank resumes from the newest step all ranks hold.",
+            e, run.ctx.rank, run.name, run.step, latest if latest is not None else "none yet")
+        _flush_logs(run.log)
+        os._exit(EXIT_PEER_FAILURE)

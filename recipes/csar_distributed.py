@@ -1,0 +1,39 @@
+"""Distributed CSAR: one agent + one robot per process, consensus over torch.distributed.
+
+    # one machine, 4 agents (1 real + 3 sim), gloo on CPU / NCCL on GPUs, loopback only:
+    torchrun --nproc-per-node=4 --master-addr=127.0.0.1 --master-port=29500 \
+        recipes/csar_distributed.py
+    torchrun --nproc-per-node=3 --master-addr=127.0.0.1 recipes/csar_distributed.py preset=smoke
+    # restart on a failure, resuming every rank from the newest common checkpoint:
+    torchrun --nproc-per-node=4 --max-restarts=3 --master-addr=127.0.0.1 \
+        recipes/csar_distributed.py run_dir=runs/csar_distributed/exp1
+
+Rank ``real_rank`` (default 0) drives ``env.real``, every other rank a ``env.sim``. Each
+iteration every rank picks with its robot, back-propagates its TD loss, and mixes its suction
+net with its graph neighbours' (DistributedConsensusMixer, CTA or ATC) before/after the
+optimizer step. Launching across machines, faults, restarts and the security note (no
+authentication, no encryption: trusted private networks only): docs/distributed.md. The
+per-rank loop: csar_torchrl/training/distributed_run.py.
+"""
+
+import os
+
+import hydra
+from omegaconf import DictConfig
+
+from csar_torchrl.training.distributed_run import main as run_rank
+
+
+@hydra.main(config_path="config/csar_distributed", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> None:
+    summary = run_rank(cfg)
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(f"distributed CSAR done: {summary['world_size']} ranks {summary['robots']}, "
+              f"{summary['steps']} steps (resumed from {summary['resumed_from']}); final "
+              "windowed success: "
+              + ", ".join(f"{n} {v:.2f}" for n, v in summary["final_success"].items())
+              + f"\nrun folder: {summary['run_dir']}")
+
+
+if __name__ == "__main__":
+    main()
