@@ -28,7 +28,8 @@ from csar_torchrl.training.distributed_run import main as run_rank
 def main(cfg: DictConfig) -> None:
     summary = run_rank(cfg)
     if int(os.environ.get("RANK", "0")) == 0:
-        print(f"distributed CSAR done: {summary['world_size']} ranks {summary['robots']}, "
+        lost = f" (lost {summary['dropped']})" if summary["dropped"] else ""
+        print(f"distributed CSAR done: {summary['world_size']} ranks {summary['robots']}{lost}, "
               f"{summary['steps']} steps (resumed from {summary['resumed_from']}); final "
               "windowed success: "
               + ", ".join(f"{n} {v:.2f}" for n, v in summary["final_success"].items())

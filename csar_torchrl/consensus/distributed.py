@@ -142,7 +142,21 @@ def init_consensus_process_group(
                 f"master_addr={master_addr!r}, master_port={master_port!r}. Fix: pass "
                 "--master-addr/--master-port (or --rdzv-endpoint) to torchrun instead."
             )
-        dist.init_process_group(backend, rank=rank, world_size=world_size, timeout=timeout)
+        # torchrun's agent keeps one store across --max-restarts attempts, so a restarted
+        # init_process_group("env://") reads the dead attempt's gloo addresses and fails with
+        # "connectFullMesh failed ... Connect timeout" (torch 2.14.1, static and c10d
+        # rendezvous). A PrefixStore per attempt (TORCHELASTIC_RESTART_COUNT) avoids them.
+        agent_store = os.environ.get("TORCHELASTIC_USE_AGENT_STORE") == str(True)
+        store = dist.TCPStore(
+            env_addr, int(env_port), world_size, not agent_store and rank == 0, timeout,
+            multi_tenant=not agent_store,
+        )
+        attempt = int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0"))
+        store = dist.PrefixStore(f"csar_torchrl/attempt_{attempt}", store)
+        dist.init_process_group(
+            backend, store=store, rank=rank, world_size=world_size, timeout=timeout
+        )
+        _KEEP_ALIVE.append(store)
         return
     if rank == 0:
         # Bind the store's listening socket ourselves so it listens on `addr` only

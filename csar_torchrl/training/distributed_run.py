@@ -33,11 +33,13 @@ guarantees that step is still on disk).
 
 from __future__ import annotations
 
+import copy
 import datetime
 import json
 import logging
 import os
 import signal
+import socket
 import sys
 import time
 from functools import partial
@@ -53,7 +55,6 @@ from csar_torchrl.consensus import (
     DistributedConsensusMixer,
     init_consensus_process_group,
 )
-from csar_torchrl.consensus.distributed import _is_loopback, _loopback_interface
 from csar_torchrl.training.checkpoint import capture_rng_state, restore_rng_state, save_checkpoint
 from csar_torchrl.training.csar import CSARLoop, derive_seed
 from csar_torchrl.training.experiment import (
@@ -163,37 +164,12 @@ class _HostActions:
         return getattr(self._agent, name)
 
 
-def _init_torchrun_process_group(ctx: RankContext, *, backend: str, timeout_s: float,
-                                 interface: str | None) -> None:
-    """The default group under torchrun, on a store prefix of its own for each restart.
-
-    torchrun's agent keeps one store across ``--max-restarts`` attempts, so a restarted
-    ``init_process_group("env://")`` reads the dead attempt's gloo addresses and fails with
-    "connectFullMesh failed ... Connect timeout" (torch 2.14.1, static and c10d rendezvous).
-    A ``PrefixStore`` per attempt (``TORCHELASTIC_RESTART_COUNT``) avoids the stale keys.
-    Interface rule as :func:`~csar_torchrl.consensus.init_consensus_process_group`.
-    """
-    if dist.is_initialized():
-        raise RuntimeError("a default process group already exists; start one run per process.")
-    addr, port = os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"])
-    if interface is None and _is_loopback(addr):
-        interface = _loopback_interface()
-    if interface is not None:
-        os.environ.setdefault("GLOO_SOCKET_IFNAME", interface)
-        os.environ.setdefault("NCCL_SOCKET_IFNAME", interface)
-    timeout = datetime.timedelta(seconds=timeout_s)
-    # the agent hosts the store (TORCHELASTIC_USE_AGENT_STORE=True), else worker rank 0 does
-    agent_store = os.environ.get("TORCHELASTIC_USE_AGENT_STORE") == str(True)
-    store = dist.TCPStore(addr, port, ctx.world_size, not agent_store and ctx.rank == 0,
-                          timeout, multi_tenant=not agent_store)
-    store = dist.PrefixStore(f"csar_torchrl/attempt_{ctx.attempt}", store)
-    dist.init_process_group(backend, store=store, rank=ctx.rank, world_size=ctx.world_size,
-                            timeout=timeout)
-
-
 def _pretrain_cfg(cfg: DictConfig) -> DictConfig:
     # experiment.train (which ensure_pretrained runs) reads these single-process keys.
-    return OmegaConf.merge(cfg, {"num_sim": 1, "parallel_envs": False, "progress": False})
+    out = copy.deepcopy(cfg)
+    OmegaConf.set_struct(out, False)  # ensure_pretrained merges in keys of its own
+    out.num_sim, out.parallel_envs, out.progress = 1, False, False
+    return out
 
 
 class DistributedCSARRun:
@@ -225,6 +201,8 @@ class DistributedCSARRun:
         self.rank_dir: Path | None = None
         self.checkpointer: RunCheckpointer | None = None
         self.step = 0
+        self.dropped: list[str] = []  # robots lost in degraded mode
+        self._epoch = 0  # degraded regroups so far
         self.log = logging.getLogger(f"csar_torchrl.distributed.rank{self.ctx.rank}")
         self.log.setLevel(logging.INFO)
         self.log.propagate = False
@@ -256,7 +234,7 @@ class DistributedCSARRun:
             ) from e
 
     def _gather_objects(self, what: str, obj: Any) -> list[Any]:
-        out = [None] * self.ctx.world_size
+        out = [None] * dist.get_world_size(self.group)
         self._collective(what, dist.all_gather_object, out, obj)
         return out
 
@@ -268,17 +246,15 @@ class DistributedCSARRun:
     # ------------------------------------------------------------------ set-up
     def _init_process_group(self) -> None:
         cfg = self.cfg.dist
-        if self.ctx.under_torchrun:
-            _init_torchrun_process_group(self.ctx, backend=self.backend,
-                                         timeout_s=float(cfg.init_timeout_s),
-                                         interface=cfg.get("interface"))
-        else:
-            init_consensus_process_group(
-                rank=self.ctx.rank, world_size=self.ctx.world_size, backend=self.backend,
-                timeout_s=float(cfg.init_timeout_s), interface=cfg.get("interface"),
-                master_addr=cfg.get("master_addr"), master_port=cfg.get("master_port"))
+        init_consensus_process_group(
+            rank=self.ctx.rank, world_size=self.ctx.world_size, backend=self.backend,
+            timeout_s=float(cfg.init_timeout_s), interface=cfg.get("interface"),
+            master_addr=None if self.ctx.under_torchrun else cfg.get("master_addr"),
+            master_port=None if self.ctx.under_torchrun else cfg.get("master_port"))
         # the training loop's collectives time out after dist.timeout_s (a step), not init's
         self.group = dist.new_group(timeout=datetime.timedelta(seconds=float(cfg.timeout_s)))
+        self._store = dist.distributed_c10d._get_default_store()  # for a degraded regroup
+        self.members = list(range(self.ctx.world_size))  # original ranks still in the job
 
     def _agree_run_dir(self) -> Path:
         """Rank 0 picks (or finds, when resuming) the run folder; every rank gets its name."""
@@ -331,6 +307,17 @@ class DistributedCSARRun:
                     "number of processes and real_rank, or start a new run_dir.")
         return path
 
+    def _check_real_host(self) -> None:
+        """With ``real_host`` set, the rank ``real_rank`` must run on that machine."""
+        hosts = self._gather_objects("gathering host names", socket.gethostname())
+        self.log.info("hosts per rank: %s", hosts)
+        want, real = self.cfg.get("real_host"), self.cfg.get("real_rank")
+        if want is not None and real is not None and hosts[int(real)] != str(want):
+            raise ValueError(
+                f"real_rank={real} runs on {hosts[int(real)]!r}, not on real_host={want!r} "
+                f"(hosts per rank: {hosts}). Fix: launch with static rendezvous "
+                "(--node-rank, the robot PC as node 0) or set real_rank to the robot PC's rank.")
+
     def _agree_resume_step(self) -> int:
         """The newest checkpoint step every rank holds (0: start from scratch)."""
         mine = (self.checkpointer.latest_step() or 0) if self.resume else 0
@@ -372,6 +359,7 @@ class DistributedCSARRun:
                       self.device, self.run_dir)
         self.checkpointer = RunCheckpointer(self.rank_dir / "checkpoints",
                                             keep=int(cfg.checkpoint.keep))
+        self._check_real_host()
         start = self._agree_resume_step()
         self.step = start
 
@@ -388,10 +376,9 @@ class DistributedCSARRun:
         topology = make_topology(cfg.consensus.topology, ctx.world_size,
                                  real_index=cfg.get("real_rank") or 0,
                                  weights=cfg.consensus.weights)
-        mixer = DistributedConsensusMixer(
-            agent.net, topology, include_buffers=bool(cfg.consensus.include_buffers),
-            steps=int(cfg.consensus.get("steps", 1)), group=self.group)
-        mixer.timeout_s = float(cfg.dist.timeout_s)  # the group's timeout, for its error text
+        self.topology = topology
+        self._net = agent.net
+        mixer = _DegradableMixer(self, self._make_mixer())
         if init_state is not None:
             sums = self._gather_objects("comparing pre-trained models", _checksum(agent))
             if len(set(sums)) != 1:
@@ -470,9 +457,11 @@ class DistributedCSARRun:
         everyone = self._gather_objects("gathering the summaries", mine)
         summary = {
             "strategy": "sim_and_real_distributed", "world_size": ctx.world_size,
-            "robots": self.names, "real_rank": cfg.get("real_rank"),
+            "robots": [self.names[r] for r in self.members], "real_rank": cfg.get("real_rank"),
+            "dropped": list(self.dropped),
             "main": "real" if "real" in self.names else self.names[0],
-            "num_sim": sum(n != "real" for n in self.names), "seed": int(cfg.seed),
+            "num_sim": sum(self.names[r] != "real" for r in self.members),
+            "seed": int(cfg.seed),
             "steps": total, "window": window, "threshold": threshold,
             "topology": cfg.consensus.topology, "order": cfg.consensus.order,
             "backend": self.backend, "resumed_from": start, "attempt": ctx.attempt,
@@ -485,7 +474,7 @@ class DistributedCSARRun:
         }
         if pre_info is not None:
             summary["pretrained"] = pre_info
-        if ctx.rank == 0:
+        if dist.get_rank(self.group) == 0:
             curves = {n: windowed_success(h, window).tolist()
                       for n, h in summary["history"].items()}
             summary["plot"] = str(plot_run(
@@ -499,6 +488,67 @@ class DistributedCSARRun:
         dist.destroy_process_group()
         return summary
 
+    def _make_mixer(self) -> DistributedConsensusMixer:
+        cfg = self.cfg.consensus
+        mixer = DistributedConsensusMixer(
+            self._net, self.topology, include_buffers=bool(cfg.include_buffers),
+            steps=int(cfg.get("steps", 1)), group=self.group)
+        mixer.timeout_s = float(self.cfg.dist.timeout_s)  # the group's timeout, for its errors
+        return mixer
+
+    def _regroup(self, err: ConsensusPeerError) -> None:
+        """Degraded mode: the survivors form a new group and re-weight the remaining graph.
+
+        Every survivor announces itself in the job's store, waits ``dist.degraded_grace_s``;
+        the lowest surviving rank then fixes the member list, and all members start a new
+        default group (ranks renumbered in order) on a fresh store prefix. The topology is
+        :meth:`Topology.remove_agents` of the dead ranks (Metropolis weights rebuilt).
+
+        Raises:
+            ConsensusPeerError: ``err`` when degraded mode is off, or when regrouping is
+                impossible (the store's host -- rank 0, or torchrun's agent -- is gone).
+        """
+        cfg = self.cfg.dist
+        if not bool(cfg.get("degraded", False)):
+            raise err
+        me, epoch = self.ctx.rank, self._epoch
+        prefix = f"csar_torchrl/degraded_{epoch}"
+        timeout = datetime.timedelta(seconds=float(cfg.timeout_s))
+        self.log.warning("degraded mode: %s -- regrouping the survivors", str(err).splitlines()[0])
+        try:
+            self._store.set(f"{prefix}/alive/{me}", "1")
+            time.sleep(float(cfg.get("degraded_grace_s", 5.0)))
+            alive = [r for r in self.members if self._store.check([f"{prefix}/alive/{r}"])]
+            if me == min(alive):
+                self._store.set(f"{prefix}/members", json.dumps(alive))
+            self._store.wait([f"{prefix}/members"], timeout)
+            members = json.loads(self._store.get(f"{prefix}/members"))
+        except Exception as e:  # noqa: BLE001 - the store died with its host
+            raise ConsensusPeerError(
+                f"{err}\nDegraded mode could not regroup: the job's store is unreachable "
+                f"({type(e).__name__}: {e}); its host (rank 0 without torchrun, or torchrun's "
+                "agent) is gone. Restart the job instead.") from err
+        if me not in members:
+            raise ConsensusPeerError(
+                f"{err}\nDegraded mode: this rank reached the regroup after the grace period "
+                f"(members {members}); raise dist.degraded_grace_s.") from err
+        dead = [r for r in self.members if r not in members]
+        try:
+            dist.destroy_process_group()
+        except Exception:  # noqa: BLE001 - the broken group may not tear down cleanly
+            pass
+        dist.init_process_group(self.backend, store=dist.PrefixStore(f"{prefix}/pg", self._store),
+                                rank=members.index(me), world_size=len(members), timeout=timeout)
+        self.group = dist.group.WORLD
+        self.topology = self.topology.remove_agents([self.members.index(r) for r in dead])
+        self.members, self._epoch = members, epoch + 1
+        self.dropped += [self.names[r] for r in dead]
+        self.log.warning(
+            "degraded mode at step %d: dropped rank(s) %s (%s); %d survivors %s continue, "
+            "Metropolis weights rebuilt on the remaining graph (%r)", self.step, dead,
+            ", ".join(self.names[r] for r in dead), len(members),
+            [self.names[r] for r in members], self.topology)
+
     def _disagreement(self, mixer: DistributedConsensusMixer) -> float:
         """``||psi - mean_m psi_m||_2`` over all agents (as ``ConsensusMixer.disagreement``)."""
         total = 0.0
@@ -506,11 +556,48 @@ class DistributedCSARRun:
             f = flat.double()
             mean = f.clone()
             self._collective("disagreement all_reduce", dist.all_reduce, mean)
-            mean /= self.ctx.world_size
+            mean /= dist.get_world_size(self.group)
             sq = ((f - mean) ** 2).sum().reshape(1)
             self._collective("disagreement all_reduce", dist.all_reduce, sq)
             total += float(sq.item())
         return total ** 0.5
+
+
+class _DegradableMixer:
+    """The run's mixer; in degraded mode a mix that loses a peer regroups and mixes again."""
+
+    def __init__(self, run: DistributedCSARRun, mixer: DistributedConsensusMixer) -> None:
+        self.run, self.mixer = run, mixer
+
+    def mix(self) -> None:
+        degraded = bool(self.run.cfg.dist.get("degraded", False))
+        # a mix that fails half-way has overwritten its first chunks: keep a copy to redo it
+        saved = ({k: f.clone() for k, f in self.mixer.flat_buffers.items()}
+                 if degraded else None)
+        try:
+            self.mixer.mix()
+        except ConsensusPeerError as err:
+            self.run._regroup(err)  # raises unless degraded mode regrouped the survivors
+            for k, f in self.mixer.flat_buffers.items():
+                f.copy_(saved[k])
+            num_mixes = self.mixer.num_mixes
+            self.mixer = self.run._make_mixer()
+            self.mixer.num_mixes = num_mixes
+            self.mixer.mix()
+
+    @property
+    def num_mixes(self) -> int:
+        return self.mixer.num_mixes
+
+    @property
+    def flat_buffers(self) -> dict:
+        return self.mixer.flat_buffers
+
+    def state_dict(self) -> dict:
+        return self.mixer.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        self.mixer.load_state_dict(state)
 
 
 def _checksum(agent: Any) -> float:

@@ -10,6 +10,7 @@ seed: 0                   # rank r seeds its RNGs and env with derive_seed(seed,
 num_threads: 1            # torch threads per rank (2-core CPU shared: keep 1)
 total_steps: 270          # T, CSAR iterations (paper: 270 real-robot steps)
 real_rank: 0              # rank driving env.real (the process on the robot's PC); null: all sim
+real_host: null           # hostname of the robot's PC: refuse to start if real_rank runs elsewhere
 device: auto              # auto: cuda:LOCAL_RANK when CUDA is available, else cpu
 
 dist:
@@ -21,6 +22,11 @@ dist:
   master_port: null       #   $MASTER_ADDR or 127.0.0.1, $MASTER_PORT or 29500); torchrun: its flags
   interface: null         # NIC for gloo/NCCL data (GLOO/NCCL_SOCKET_IFNAME); null: loopback when
                           # the master address is loopback. Non-loopback: trusted private nets only
+  degraded: false         # true: when peers die, the survivors regroup, rebuild Metropolis weights
+                          # on the remaining graph and go on (logged); needs the store's host
+                          # alive (rank 0, or torchrun's agent) and a launcher that does not stop
+                          # the survivors (one process per machine, or --max-restarts=0 per node)
+  degraded_grace_s: 5     # survivors wait this long for each other before regrouping
 
 env:
   sim:                    # SimUR5Env kwargs (PyBullet)

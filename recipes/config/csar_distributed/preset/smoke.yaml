@@ -1,5 +1,5 @@
 # @package _global_
-# Smoke test: 32x32 heightmaps, no pre-training, a dozen steps; ~20 s for 3 ranks on 2 CPU cores.
+# Smoke test: 32x32 heightmaps, no pre-training, 12 steps; ~12 s for 3 ranks on 2 CPU cores.
 total_steps: 12
 net:
   heightmap_size: 32
