@@ -3,6 +3,7 @@
     python benchmarks/run_paper_experiments.py                  # all three, seeds 0 1 2
     python benchmarks/run_paper_experiments.py --only num_sim --seeds 0 1 2 3
     python benchmarks/run_paper_experiments.py --preset smoke --out /tmp/x --runs /tmp/x/runs
+    python benchmarks/run_paper_experiments.py --table   # Markdown tables of the results
 
 1. sim-and-real (CSAR, 3 sim + 1 real) vs sim-to-real (real alone), both from the model
    pre-trained to 0.5 (paper Fig. 4), plus the shared-replay baseline (one agent);
@@ -57,6 +58,41 @@ EXPERIMENTS = {
     }),
 }
 PAPER = ["sim_to_real", "num_sim", "pretrain"]
+# the paper's figures (Liu et al., ICRA 2023, Figs. 4-6), read off the plots
+PAPER_FIGURES = {
+    "sim-and-real (3 sim + 1 real)": "~140 steps to 80 %; ahead of sim-to-real",
+    "sim-to-real (real alone)": "slower than sim-and-real",
+    "shared replay (1 agent, 3 sim + real)": "(not in the paper)",
+    "1 sim + 1 real": "~260", "2 sim + 1 real": "~240", "3 sim + 1 real": "~140",
+    "pre-trained to 0.3": "slower than 0.5", "pre-trained to 0.5": "best",
+    "pre-trained to 0.7": "slower than 0.5", "pre-trained to 0.9": "slower than 0.5",
+}
+
+
+def results_table(out_dir: Path, keys) -> str:
+    """Markdown tables of finished studies, with the paper's figure next to each variant."""
+    import json
+
+    parts = []
+    for key in keys:
+        name, title, _ = EXPERIMENTS[key]
+        path = Path(out_dir) / f"{name}.json"
+        if not path.is_file():
+            continue
+        res = json.loads(path.read_text())
+        lines = [f"**{title}** ({len(res['seeds'])} seeds; `{path.name}`, `{name}.png`)", "",
+                 "| variant | paper | seeds reaching 80 % | steps to 80 % (mean +- std over "
+                 "seeds reaching it) | per seed | final success | mean success over 270 steps |",
+                 "|---|---|---|---|---|---|---|"]
+        for label, a in res["aggregate"].items():
+            st, fs, ms = a["steps_to_threshold_reached"], a["final_success"], a["mean_success"]
+            steps = "-" if st["mean"] is None else f"{st['mean']:.0f} +- {st['std']:.0f}"
+            per = ", ".join("-" if v is None else str(v) for v in a["steps_to_threshold"])
+            lines.append(f"| {label} | {PAPER_FIGURES.get(label, '')} | {a['reached']} | {steps} "
+                         f"| {per} | {fs['mean']:.2f} +- {fs['std']:.2f} | "
+                         f"{ms['mean']:.2f} +- {ms['std']:.2f} |")
+        parts.append("\n".join(lines))
+    return "\n\n".join(parts)
 
 
 def main(argv=None) -> int:
@@ -69,7 +105,12 @@ def main(argv=None) -> int:
     p.add_argument("--runs", default=str(REPO / "runs" / "paper"), help="run folders")
     p.add_argument("--set", nargs="*", default=[], dest="overrides", metavar="KEY=VALUE",
                    help="csar config overrides, e.g. --set total_steps=200 agent.lr=5e-4")
+    p.add_argument("--table", action="store_true",
+                   help="only print the Markdown tables of finished results (docs/csar.md)")
     args = p.parse_args(argv)
+    if args.table:
+        print(results_table(Path(args.out), args.only))
+        return 0
     torch.set_num_threads(1)
     for key in args.only:
         name, title, variants = EXPERIMENTS[key]
@@ -80,7 +121,6 @@ def main(argv=None) -> int:
                             title=title, runs_dir=args.runs)
         print(f"\n== {title} ({len(args.seeds)} seeds) -> {Path(args.out) / name}.json")
         print(format_study(results), flush=True)
-        print(format_study(results, markdown=True), flush=True)
     return 0
 
 

@@ -47,15 +47,19 @@ def main(cfg: DictConfig) -> None:
             print(f"{target.__name__} has no {cfg.object_set_key!r} argument: evaluating the real "
                   "agent in the sim env (same heightmap grid) on each object set")
     results = {}
-    for object_set in cfg.object_sets:
-        env_cfg = OmegaConf.merge(csar_cfg.env[env_name], {cfg.object_set_key: object_set})
+    jobs = [(f"{o} ({env_name} env)", OmegaConf.merge(csar_cfg.env[env_name],
+                                                      {cfg.object_set_key: o}))
+            for o in cfg.object_sets]
+    if env_name == "sim":  # reference: the robot the agent was trained on, with its cubes
+        jobs.insert(0, ("cubes (real env)", csar_cfg.env.real))
+    for object_set, env_cfg in jobs:
         env = instantiate(env_cfg)
         (agent,) = build_agents(csar_cfg, env.action_spec, 1)
         agent.load_state_dict(state)
         results[object_set] = [
             float(np.mean(evaluate_greedy(agent, env, num_picks=int(cfg.num_picks), seed=s)))
             for s in cfg.seeds]
-        print(f"{object_set:<10} greedy success {np.mean(results[object_set]):.2f} "
+        print(f"{object_set:<20} greedy success {np.mean(results[object_set]):.2f} "
               f"(seeds {list(cfg.seeds)}: {', '.join(f'{v:.2f}' for v in results[object_set])})")
         env.close()
     out.mkdir(parents=True, exist_ok=True)
