@@ -84,11 +84,13 @@ def results_table(out_dir: Path, keys) -> str:
                  "| variant | paper | seeds reaching 80 % | steps to 80 % (mean +- std over "
                  "seeds reaching it) | per seed | final success | mean success over 270 steps |",
                  "|---|---|---|---|---|---|---|"]
-        for label, a in res["aggregate"].items():
+        labels = [v for v in EXPERIMENTS[key][2] if v in res["aggregate"]]
+        for label in labels:
+            a = res["aggregate"][label]
             st, fs, ms = a["steps_to_threshold_reached"], a["final_success"], a["mean_success"]
             steps = "-" if st["mean"] is None else f"{st['mean']:.0f} +- {st['std']:.0f}"
             per = ", ".join("-" if v is None else str(v) for v in a["steps_to_threshold"])
-            lines.append(f"| {label} | {PAPER_FIGURES.get(label, '')} | {a['reached']} | {steps} "
+            lines.append(f"| {label} | {PAPER_FIGURES.get(label, '-')} | {a['reached']} | {steps} "
                          f"| {per} | {fs['mean']:.2f} +- {fs['std']:.2f} | "
                          f"{ms['mean']:.2f} +- {ms['std']:.2f} |")
         parts.append("\n".join(lines))
@@ -106,7 +108,7 @@ def main(argv=None) -> int:
     p.add_argument("--set", nargs="*", default=[], dest="overrides", metavar="KEY=VALUE",
                    help="csar config overrides, e.g. --set total_steps=200 agent.lr=5e-4")
     p.add_argument("--table", action="store_true",
-                   help="only print the Markdown tables of finished results (docs/csar.md)")
+                   help="only print the Markdown tables of finished results (README results)")
     args = p.parse_args(argv)
     if args.table:
         print(results_table(Path(args.out), args.only))

@@ -12,7 +12,7 @@ Rank ``real_rank`` (default 0) drives ``env.real``, every other rank a ``env.sim
 iteration every rank picks with its robot, back-propagates its TD loss, and mixes its suction
 net with its graph neighbours' (DistributedConsensusMixer, CTA or ATC) before/after the
 optimizer step. Launching across machines, faults, restarts and the security note (no
-authentication, no encryption: trusted private networks only): docs/distributed.md. The
+authentication, no encryption: trusted private networks only): README.md, "Distributed". The
 per-rank loop: csar_torchrl/training/distributed_run.py.
 """
 

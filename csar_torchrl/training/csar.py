@@ -20,6 +20,7 @@ acting in several envs (``shared_replay``: one net, sim and real transitions in 
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -62,6 +63,11 @@ class CSARLoop:
         env_factories: one ``seed -> env`` callable per robot; with them
             ``reset(..., rebuild=True)`` rebuilds the envs from a derived seed (for envs whose
             ``set_seed`` does not re-seed every random source).
+        recover_from: exception types (e.g. ``HardwareError`` of a robot fault during a pick or
+            a scene reset) after which the robot's env is rebuilt (``env_factories``, a seed
+            derived from the iteration: replayable) and the pick retried, up to
+            ``max_recoveries`` times in a row; ``()`` lets every error propagate.
+        max_recoveries: rebuild-and-retry attempts per pick before the error propagates.
 
     Examples:
         >>> # agents = [PixelDQNAgent(...) for _ in range(4)]; envs = [SimUR5Env(...)] * 3 + [real]
@@ -82,6 +88,8 @@ class CSARLoop:
         mix_every: int = 1,
         parallel_envs: bool = False,
         env_factories: Sequence[Any] | None = None,
+        recover_from: tuple[type[BaseException], ...] = (),
+        max_recoveries: int = 3,
     ) -> None:
         if order not in CONSENSUS_ORDERS:
             raise ValueError(f"order must be one of {CONSENSUS_ORDERS}, got {order!r}.")
@@ -102,6 +110,12 @@ class CSARLoop:
         self.agents = list(agents)
         self.envs = list(envs)
         self.env_factories = None if env_factories is None else list(env_factories)
+        if recover_from and env_factories is None:
+            raise ValueError("recover_from needs env_factories to rebuild a faulted env.")
+        self.recover_from = tuple(recover_from)
+        self.max_recoveries = int(max_recoveries)
+        self.num_recoveries = 0
+        self._seed = 0
         self.names = list(names)
         self.agent_of_env = agent_of_env
         self.mixer = mixer
@@ -123,6 +137,7 @@ class CSARLoop:
         """
         if rebuild and self.env_factories is None:
             raise ValueError("reset(rebuild=True) needs env_factories; pass them to CSARLoop.")
+        self._seed = int(seed)
         for i in range(len(self.envs)):
             s = derive_seed(seed, i, key)
             if rebuild:
@@ -132,7 +147,29 @@ class CSARLoop:
             self._obs[i] = self.envs[i].reset()
 
     def _execute(self, i: int, td: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
-        return self.envs[i].step_and_maybe_reset(td)
+        action = td.get("action").clone()
+        for attempt in range(self.max_recoveries + 1):
+            try:
+                return self.envs[i].step_and_maybe_reset(td)
+            except self.recover_from as err:
+                if attempt == self.max_recoveries:
+                    raise
+                # the robot faulted (e.g. a scene reset found no free spot): restart its cell
+                # from a seed derived from the iteration (replayable) and retry the same pick
+                warnings.warn(f"{self.names[i]}: {type(err).__name__}: {err}; rebuilding its env "
+                              f"and retrying the pick (attempt {attempt + 1}).", stacklevel=2)
+                self.num_recoveries += 1
+                try:
+                    self.envs[i].close()
+                except Exception:  # a faulted env may not close cleanly
+                    pass
+                s = derive_seed(self._seed, i, self.iteration, 1_000_003 + attempt)
+                self.envs[i] = self.env_factories[i](s)
+                self.envs[i].set_seed(s)
+                obs = self.envs[i].reset()
+                td = td.empty().update(obs.exclude("action", "next"))
+                td.set("action", action)
+        raise AssertionError("unreachable")
 
     # ------------------------------------------------------------ Algorithm 1
     def step(self) -> dict[str, dict[str, float]]:
@@ -188,6 +225,7 @@ class CSARLoop:
         return {
             "iteration": self.iteration,
             "num_mixes": self.num_mixes,
+            "num_recoveries": self.num_recoveries,
             "agents": [agent.state_dict() for agent in self.agents],
         }
 
@@ -201,6 +239,7 @@ class CSARLoop:
             agent.load_state_dict(sd)
         self.iteration = int(state["iteration"])
         self.num_mixes = int(state["num_mixes"])
+        self.num_recoveries = int(state.get("num_recoveries", 0))
 
     def close(self) -> None:
         """Stops the worker threads and closes the envs."""

@@ -97,6 +97,13 @@ def build_agents(cfg: DictConfig, action_spec, num: int, *, agent_overrides=None
             for _ in range(num)]
 
 
+def _recoverable_errors() -> tuple[type[BaseException], ...]:
+    """Robot faults after which the loop rebuilds the env and retries the pick."""
+    from csar_torchrl.envs.real.interfaces import HardwareError
+
+    return (HardwareError,)
+
+
 def _param_checksum(agent) -> float:
     with torch.no_grad():
         return float(sum(p.double().sum() for p in agent.net.parameters()))
@@ -165,7 +172,8 @@ def train(
                                include_buffers=bool(cfg.consensus.include_buffers))
     loop = CSARLoop(agents, envs=envs, names=layout.names, agent_of_env=layout.agent_of_env,
                     mixer=mixer, order=cfg.consensus.order, mix_every=int(cfg.consensus.every),
-                    parallel_envs=bool(cfg.parallel_envs), env_factories=factories)
+                    parallel_envs=bool(cfg.parallel_envs), env_factories=factories,
+                    recover_from=_recoverable_errors())
     tracker = SuccessTracker(layout.names, window=window, threshold=threshold)
     levels = sorted(float(lv) for lv in levels)
     reached: dict[str, int] = {}
@@ -260,6 +268,7 @@ def train(
         "stopped_early": stopped_early,
         "param_checksum": [_param_checksum(a) for a in agents],
         "num_mixes": loop.num_mixes,
+        "num_recoveries": loop.num_recoveries,
         "topology": cfg.consensus.topology if layout.mixes else None,
         "order": cfg.consensus.order if layout.mixes else None,
         "plot": str(plot),

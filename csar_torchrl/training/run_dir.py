@@ -98,7 +98,9 @@ def write_json(path: str | os.PathLike, obj: Any) -> Path:
         json.dump(obj, f, indent=2, sort_keys=True)
         f.write("\n")
 
-    return atomic_write(path, write, binary=False)
+    path = atomic_write(path, write, binary=False)
+    os.chmod(path, 0o644)  # mkstemp creates 0600; results files are meant to be shared
+    return path
 
 
 def _truncate_csv(folder: Path, max_step: int) -> None:

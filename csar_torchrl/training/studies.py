@@ -190,6 +190,7 @@ def run_study(
     results = {
         "study": name,
         "variants": {label: list(v) for label, v in variants.items()},
+        "variant_order": list(variants),  # (json keys are sorted)
         "seeds": list(seeds),
         "preset": preset,
         "overrides": list(overrides),
@@ -224,12 +225,14 @@ def run_study(
 def format_study(results: Mapping[str, Any], *, markdown: bool = False) -> str:
     """A printable table: variant, seeds reaching the threshold, steps to it, final success.
 
-    ``markdown=True`` gives a Markdown table (used for docs/csar.md).
+    ``markdown=True`` gives a Markdown table (used for the README results tables).
     """
     head = ["variant", "seeds at 80 %", "steps to 80 % (mean +- std, reached seeds)",
             "steps to 80 % (per seed)", "final success", "mean success"]
     rows = []
-    for label, a in results["aggregate"].items():
+    order = results.get("variant_order", list(results["aggregate"]))
+    for label in [v for v in order if v in results["aggregate"]]:
+        a = results["aggregate"][label]
         st = a["steps_to_threshold_reached"]
         steps = "-" if st["mean"] is None else f"{st['mean']:.0f} +- {st['std']:.0f}"
         per = ", ".join("-" if v is None else str(v) for v in a["steps_to_threshold"])

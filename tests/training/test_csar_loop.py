@@ -120,3 +120,43 @@ def test_metrics():
     assert tr2.history == tr.history
     with pytest.raises(ValueError, match="unknown agent"):
         tr.update("sim0", True)
+
+
+class _FaultyEnv(StandInSuctionEnv):
+    """Raises a robot fault in the scene reset once, like RealUR5Env's 'no free spot'."""
+
+    faults = 1
+
+    def _reset(self, td=None):
+        from csar_torchrl.envs.real.interfaces import HardwareError
+
+        if self._t > 0 and _FaultyEnv.faults > 0:
+            _FaultyEnv.faults -= 1
+            raise HardwareError("no free spot left in the workspace to put an object down.")
+        return super()._reset(td)
+
+
+def test_robot_fault_rebuilds_env_and_retries_pick():
+    from csar_torchrl.envs.real.interfaces import HardwareError
+
+    (agent,) = _agents(1)
+    built = []
+
+    def factory(seed):
+        built.append(seed)
+        return _FaultyEnv(H, max_steps=2, seed=seed)
+
+    _FaultyEnv.faults = 1
+    loop = CSARLoop([agent], envs=[factory(0)], names=["real"], env_factories=[factory],
+                    recover_from=(HardwareError,))
+    loop.reset(seed=0)
+    with pytest.warns(UserWarning, match="rebuilding its env"):
+        outs = [loop.step() for _ in range(4)]  # the episode ends at step 2 -> faulty reset
+    assert loop.num_recoveries == 1 and len(built) == 2 and len(outs) == 4
+    assert len(agent.replay_buffer) == 4  # the faulted pick was retried, not lost
+    _FaultyEnv.faults = 1
+    strict = CSARLoop([agent], envs=[_FaultyEnv(H, max_steps=2)], names=["real"])
+    strict.reset(seed=0)
+    with pytest.raises(HardwareError):
+        for _ in range(4):
+            strict.step()

@@ -10,7 +10,7 @@ num_threads: 1            # torch threads (2-core CPU shared: keep 1)
 strategy: sim_and_real    # sim_only | sim_and_real | sim_to_real | shared_replay
 num_sim: 3                # N simulated agents (+ 1 real)
 total_steps: 270          # T, real-robot steps (paper: 270)
-parallel_envs: false      # step the envs in threads (measured: see docs/csar.md)
+parallel_envs: false      # step the envs in threads (measured: README, "CSAR training")
 
 env:
   sim:                    # SimUR5Env kwargs (PyBullet)
