@@ -250,17 +250,29 @@ class PixelDQNAgent:
         self._pending = batch
         return {"loss": float(loss.detach()), "td_error": float(batch["td_error"].mean())}
 
-    def optimizer_step(self) -> None:
-        """Optimizer step, priority update, target update, epsilon annealing, step counter."""
+    def optimizer_step(self, *, update_target: bool = True) -> None:
+        """Optimizer step, priority update, target update, epsilon annealing, step counter.
+
+        Keyword Args:
+            update_target: run the target updater now (default). ATC consensus mixes *after*
+                the optimizer step, so it passes ``False`` and calls :meth:`update_target`
+                after the mix: the target then copies the mixed parameters psi_{t+1}.
+        """
         if self._pending is None:
             raise RuntimeError("optimizer_step() without backward(): call backward() first.")
         self.optimizer.step()
         if self.config["prioritized"]:
             self.replay_buffer.update_tensordict_priority(self._pending)
         self._pending = None
-        self.target_updater.step()
+        if update_target:
+            self.update_target()
         self.exploration_module.step()
         self.step += 1
+
+    def update_target(self) -> None:
+        """One tick of the target updater (a hard copy every ``target_update_interval`` ticks,
+        or a soft update); :meth:`optimizer_step` calls it unless told not to."""
+        self.target_updater.step()
 
     def train_step(self) -> dict[str, float]:
         """``backward()`` then ``optimizer_step()``; returns loss, td_error, step, epsilon."""

@@ -11,7 +11,7 @@ psi_m, target net psi_m^-, replay and optimizer state:
 4. consensus over the graph Laplacian L (W = I - L):
    CTA (the paper):  psi_{t+1} = (W kron I) psi_t - alpha Gamma_t  (mix between backward and step)
    ATC (diffusion):  psi_{t+1} = (W kron I)(psi_t - alpha Gamma_t) (mix after the step);
-5. target-network updates and epsilon annealing (inside ``agent.optimizer_step()``).
+5. target-network updates (after the mix, in both orders) and epsilon annealing.
 
 The same loop runs every strategy of the paper: one sim agent (``sim_only`` pre-training), the
 real agent alone (``sim_to_real``), N sim + 1 real with a mixer (``sim_and_real``), or one agent
@@ -195,10 +195,17 @@ class CSARLoop:
         # 4. consensus + 5. optimizer step (targets, epsilon)
         if mix and self.order == "cta":
             self.mixer.mix()  # psi <- W psi; the step then applies -alpha Gamma_t
+        # with ATC the target update waits for the mix, so targets copy psi_{t+1} in both orders
+        late_target = mix and self.order == "atc"
         for agent in self.agents:
-            agent.optimizer_step()
-        if mix and self.order == "atc":
+            if late_target:
+                agent.optimizer_step(update_target=False)
+            else:
+                agent.optimizer_step()
+        if late_target:
             self.mixer.mix()  # psi <- W (psi - alpha Gamma_t)
+            for agent in self.agents:
+                agent.update_target()
         self.num_mixes += int(mix)
         self.iteration += 1
         out = {}

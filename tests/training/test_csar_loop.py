@@ -160,3 +160,30 @@ def test_robot_fault_rebuilds_env_and_retries_pick():
     with pytest.raises(HardwareError):
         for _ in range(4):
             strict.step()
+
+
+@pytest.mark.parametrize("order", ["cta", "atc"])
+def test_target_copies_the_mixed_parameters(order):
+    """A hard target copy in an iteration takes psi_{t+1}, after the mix, in both orders."""
+    torch.manual_seed(0)
+    agents = [
+        PixelDQNAgent(SuctionNet("lite", heightmap_size=H, lite_width=4),
+                      action_spec=StandInSuctionEnv(H).action_spec, lr=0.05, momentum=0.0,
+                      batch_size=2, replay_capacity=50, target_update_interval=1)
+        for _ in range(3)
+    ]
+    with torch.no_grad():
+        for k, a in enumerate(agents):
+            for p in a.net.parameters():
+                p.add_(0.1 * k * torch.randn_like(p))
+    mixer = ConsensusMixer([a.net for a in agents], make_topology("star", 3))
+    loop = CSARLoop(agents, envs=[StandInSuctionEnv(H) for _ in range(3)],
+                    names=["sim0", "sim1", "real"], mixer=mixer, order=order)
+    loop.reset(seed=1)
+    loop.step()
+    for a in agents:
+        target = a.loss_module.target_value_network_params
+        online = a.loss_module.value_network_params
+        for key, value in online.items(include_nested=True, leaves_only=True):
+            if value.is_floating_point():
+                torch.testing.assert_close(target.get(key), value, rtol=0, atol=0)
