@@ -7,6 +7,10 @@ simulation, so a scene depends only on the seed, never on what happened before.
 
 from __future__ import annotations
 
+import os
+import sys
+import threading
+
 import numpy as np
 import pybullet as p
 from pybullet_utils import bullet_client
@@ -29,6 +33,27 @@ SCENE_GROUP = 1
 ROBOT_GROUP = 8
 TABLE_COLOR = (0.45, 0.45, 0.45, 1.0)
 ORTHO_NEAR, ORTHO_FAR = 0.01, 100.0
+
+
+_CONNECT_LOCK = threading.Lock()
+
+
+def direct_client() -> bullet_client.BulletClient:
+    """A new PyBullet ``DIRECT`` client, without the ``argv[0]=`` line its C++ side prints.
+
+    Envs are rebuilt at every seeded reset, so that line would otherwise flood a training
+    log; file descriptor 1 is pointed at ``/dev/null`` for the duration of the connect only.
+    """
+    with _CONNECT_LOCK:
+        sys.stdout.flush()
+        saved = os.dup(1)
+        try:
+            with open(os.devnull, "wb") as devnull:
+                os.dup2(devnull.fileno(), 1)
+                return bullet_client.BulletClient(connection_mode=p.DIRECT)
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
 
 
 class PyBulletWorld:
@@ -63,7 +88,7 @@ class PyBulletWorld:
         self.time_step = float(time_step)
         self.solver_iterations = int(solver_iterations)
         self.table_visual = bool(table_visual)
-        self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
+        self.client = direct_client()
         self._backgrounds: dict = {}
         self.table_id = -1
         self.robot_id = -1
@@ -247,7 +272,7 @@ class PyBulletWorld:
             return rgba, depth
         key = (kind, camera)
         if key not in self._backgrounds:
-            tmp = bullet_client.BulletClient(connection_mode=p.DIRECT)
+            tmp = direct_client()
             try:
                 self._create_table(tmp, visible=True)
                 if kind == "pinhole":
