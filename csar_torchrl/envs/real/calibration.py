@@ -15,7 +15,7 @@ Two methods, both OpenCV:
 
 The result is a :class:`CameraCalibration` JSON file (4x4 ``T_base_camera`` plus the intrinsics
 and distortion used). The ``csar-calibrate`` command wraps all of this; see ``--help`` and
-``docs/real_robot.md``.
+README.md ("Running on a real UR5").
 """
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ class CameraCalibration:
         if not path.exists():
             raise FileNotFoundError(
                 f"calibration file {path} not found; create it with `csar-calibrate board ...` "
-                "or `csar-calibrate hand-eye ...` (see docs/real_robot.md)."
+                "or `csar-calibrate hand-eye ...` (see README.md, section Running on a real UR5)."
             )
         try:
             d = json.loads(path.read_text())

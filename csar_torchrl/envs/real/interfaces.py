@@ -216,6 +216,12 @@ class HardwareSet:
         home_pose: where the arm waits while the camera looks (default: its pose at start).
         bin_slots: ``(x, y)`` put-down places outside the workspace.
         num_objects: objects in the cell (None: the env's ``num_objects``).
+        object_radius: largest object footprint radius (metres; None: from the object size),
+            the clearance the robot reset keeps around a put-down object.
+        measure_heights: objects differ in height (cylinders, novel objects): the bin place /
+            pick heights come from the height measured at each pick, not ``object_size``.
+        reseed: ``f(seed)`` that re-seeds a simulated cell's own randomness (layout, noise,
+            calibration error) and returns its new calibration; ``None`` for a robot.
     """
 
     arm: ArmDriver
@@ -225,3 +231,6 @@ class HardwareSet:
     home_pose: np.ndarray | None = None
     bin_slots: list | None = None
     num_objects: int | None = None
+    object_radius: float | None = None
+    measure_heights: bool = False
+    reseed: object = None

@@ -21,10 +21,20 @@ A protective stop at any point ends the step as a failed transition flagged
 backend then recovers (unlock, release, retreat upwards, home) — up to
 ``max_recovery_attempts`` times, after which it raises :class:`RobotFaultError`.
 
-Reset ("reposition objects"): ``reset_mode="robot"`` picks each cube back out of its bin slot and
-puts it down at a random free spot of the workspace (free = nothing higher than 1 cm within the
-cube's footprint plus a margin in the current depth heightmap); ``"operator"`` asks a person
-(``operator_prompt``, default ``input()``) and waits; ``"none"`` leaves the scene as it is.
+Reset ("reposition objects"): ``reset_mode="robot"`` picks each object back out of its bin slot
+and puts it down at a random free spot of the workspace: a centre whose distance to everything
+higher than 1 cm in the current depth heightmap (and to the objects already put down in this
+reset) is at least the object's footprint radius plus ``placement_margin``, and which keeps the
+footprint inside the workspace. Spots are sampled uniformly over the whole workspace; when the
+samples miss, every heightmap cell is scanned; when nothing fits, the arm goes home, the camera
+looks again (the objects put down so far then count with their true outlines, not their
+circumscribed discs) and the cells are scanned once more; only then :class:`RobotFaultError` is
+raised. ``"operator"`` asks a person (``operator_prompt``, default ``input()``, which always
+reaches the operator's terminal) and waits; ``"none"`` leaves the scene as it is.
+
+Diagnostics go to :mod:`logging` (logger ``csar_torchrl.envs.real.real_env``): protective
+stops, failed bin picks and failed recoveries at WARNING, routine events at INFO/DEBUG; the env
+itself never prints.
 """
 
 from __future__ import annotations
@@ -80,7 +90,15 @@ class HardwareBackend(SuctionBackend):
             workspace, home and bin).
         dry_run: log arm commands instead of sending them (gripper untouched).
         num_objects: objects in the cell (for the object count bookkeeping).
-        object_height: height of the objects (for bin place/pick heights).
+        object_height: height of the (tallest) objects (for bin place/pick/carry heights).
+        object_radius: largest footprint radius of an object (clearance of a put-down; default
+            a cube's, ``object_height / sqrt(2)``).
+        measure_heights: bin place/pick at the object height measured in the heightmap at each
+            pick (objects of different heights) instead of ``object_height``.
+        placement_margin: free gap kept around a put-down object (metres).
+        free_spot_samples: random candidates tried before the full scan.
+        reseed: ``f(seed)`` called by :meth:`seed` to re-seed a simulated cell (it may return
+            a new :class:`CameraCalibration`, which then replaces the current one).
         bin_slots: ``(x, y)`` put-down places outside the workspace, >= ``num_objects``.
         home_pose: where the arm waits while the camera looks (default: its pose now).
         reset_mode: ``"robot"``, ``"operator"`` or ``"none"``.
@@ -91,6 +109,16 @@ class HardwareBackend(SuctionBackend):
         max_recovery_attempts: protective-stop recoveries before :class:`RobotFaultError`.
         fill_holes: fill unobserved heightmap cells (as the sim does).
         seed: seed of the free-spot choice.
+
+    Examples:
+        >>> from csar_torchrl.envs.real.sim_hardware import SimulatedHardware
+        >>> ws = Workspace.centered((0.45, 0.0), size=0.448, resolution=0.007)
+        >>> hw = SimulatedHardware(ws, camera_resolution=(320, 180), num_objects=3)
+        >>> be = HardwareBackend(hw.arm, hw.gripper, hw.camera, hw.calibration, ws,
+        ...                      bin_slots=hw.bin_slots(3), home_pose=hw.home_pose, num_objects=3)
+        >>> be.observe().depth.shape
+        (1, 64, 64)
+        >>> be.close()
     """
 
     def __init__(
@@ -105,6 +133,11 @@ class HardwareBackend(SuctionBackend):
         dry_run: bool = False,
         num_objects: int = 10,
         object_height: float = 0.065,
+        object_radius: float | None = None,
+        measure_heights: bool = False,
+        placement_margin: float = 0.01,
+        free_spot_samples: int = 200,
+        reseed=None,
         bin_slots=None,
         home_pose=None,
         reset_mode: str = "robot",
@@ -130,6 +163,12 @@ class HardwareBackend(SuctionBackend):
         self.workspace = workspace
         self.num_objects = int(num_objects)
         self.object_height = float(object_height)
+        self.object_radius = float(object_radius if object_radius is not None
+                                   else object_height / math.sqrt(2.0))
+        self.measure_heights = bool(measure_heights)
+        self.placement_margin = float(placement_margin)
+        self.free_spot_samples = int(free_spot_samples)
+        self._reseed = reseed
         if home_pose is None:
             home_pose = np.asarray(arm.get_tcp_pose(), dtype=np.float64)
         self.home_pose = np.asarray(home_pose, dtype=np.float64)
@@ -171,6 +210,9 @@ class HardwareBackend(SuctionBackend):
         self.recovery_timeout = float(recovery_timeout)
         self._rng = np.random.default_rng(seed)
         self._bin: dict[int, bool] = {k: False for k in range(len(self.bin_slots))}
+        self._bin_height: dict[int, float] = {}
+        self._reset_placed: list[tuple[float, float]] = []
+        self._reset_objects = np.zeros(workspace.shape, dtype=bool)
         self.protective_stops = 0
         self.bin_pick_failures = 0
         self._last_maps: Heightmaps | None = None
@@ -205,7 +247,22 @@ class HardwareBackend(SuctionBackend):
 
     # ------------------------------------------------------------------ backend API
     def seed(self, seed: int) -> None:
+        """Seed the free-spot choice and, for a simulated cell, the cell itself (objects,
+        layout, noise, seal failures, calibration error): after ``seed(s)`` the next reset is
+        reproducible whatever happened before. A robot cell's physical state cannot be
+        re-seeded; there only the backend's own choices are."""
         self._rng = np.random.default_rng(int(seed))
+        if self._reseed is None:
+            return
+        calibration = self._reseed(int(seed))
+        # the simulated cell was laid out afresh: everything is back in the workspace
+        self._bin = {k: False for k in self._bin}
+        self._bin_height = {}
+        self._last_maps = None
+        if isinstance(calibration, CameraCalibration):
+            self.calibration = calibration
+            self.projector = RealHeightmapProjector(calibration.T_base_camera, self.workspace,
+                                                    fill=self.projector.fill)
 
     def observe(self) -> Heightmaps:
         frame = self.camera.capture()
@@ -255,7 +312,7 @@ class HardwareBackend(SuctionBackend):
             self._move(self._pose(x, y, z + self.lift_height))
             success = self._held()
             if success:
-                self._put_in_bin()
+                self._put_in_bin(z - self.workspace.table_z)
             else:
                 self._release()
             self.go_home()
@@ -271,17 +328,24 @@ class HardwareBackend(SuctionBackend):
             return PickOutcome(False, needs_reset=True, info={**info, "error": str(err)})
         return PickOutcome(bool(success), distance=None, info=info)
 
-    def _put_in_bin(self) -> None:
+    def _held_height(self, measured: float) -> float:
+        if not self.measure_heights:
+            return self.object_height
+        return float(min(max(measured, 0.01), self.object_height))
+
+    def _put_in_bin(self, measured_height: float) -> None:
         free = [k for k, used in self._bin.items() if not used]
         if not free:
             raise RobotFaultError("all bin slots are full; empty the bin (or add bin_slots).")
         k = free[0]
         bx, by = self.bin_slots[k]
-        top = self.workspace.table_z + self.object_height
+        height = self._held_height(measured_height)
+        top = self.workspace.table_z + height
         self._move(self._pose(bx, by, top + self.approach_height + self.object_height))
         self._move(self._pose(bx, by, top + 0.005), descent=True)
         self._release()
         self._bin[k] = True
+        self._bin_height[k] = height
         self._move(self._pose(bx, by, top + self.approach_height))
 
     def _retreat(self) -> None:
@@ -324,54 +388,111 @@ class HardwareBackend(SuctionBackend):
             )
             self._bin = {k: False for k in self._bin}
             return
-        maps = self.observe()
-        occupied = self._occupancy(maps.depth[0])
+        logger.debug("robot reset: putting %d objects back", sum(self._bin.values()))
+        self._reset_placed: list[tuple[float, float]] = []
+        self._reset_objects = self._object_pixels(self.observe().depth[0])
         for k in [k for k, used in self._bin.items() if used]:
             try:
-                self._reposition_one(k, occupied)
+                self._reposition_one(k)
             except ProtectiveStopError as err:
                 self.protective_stops += 1
+                logger.warning("protective stop while repositioning an object: %s", err)
                 self._recover(err)
         self.go_home()
 
-    def _occupancy(self, depth: np.ndarray) -> np.ndarray:
-        res = self.workspace.resolution
-        # a put-down centre keeps half a side plus a margin from anything already there
-        radius_px = int(math.ceil((0.5 * self.object_height + 0.012) / res))
-        occ = (depth > 0.01).astype(np.uint8)
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1,) * 2)
-        occ = cv2.dilate(occ, kernel).astype(bool)
-        occ[:radius_px], occ[-radius_px:] = True, True
-        occ[:, :radius_px], occ[:, -radius_px:] = True, True
-        return occ
+    def _object_pixels(self, depth: np.ndarray) -> np.ndarray:
+        """Heightmap cells with something higher than 1 cm on them, without isolated depth
+        noise (an opening about 1.5 cm wide: every object is wider than that)."""
+        occ = (np.asarray(depth) > 0.01).astype(np.uint8)
+        k = max(3, int(math.ceil(0.015 / self.workspace.resolution)) | 1)
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+        return cv2.morphologyEx(occ, cv2.MORPH_OPEN, kernel).astype(bool)
 
-    def _reposition_one(self, k: int, occupied: np.ndarray) -> None:
+    def _free_spot(self) -> tuple[float, float] | None:
+        """A random put-down centre with the full clearance, or ``None`` if none exists."""
+        ws, res = self.workspace, self.workspace.resolution
+        (x0, x1), (y0, y1), _ = ws.bounds
+        r, m = self.object_radius, self.placement_margin
+        lo_x, hi_x = x0 + r + 0.5 * m, x1 - r - 0.5 * m
+        lo_y, hi_y = y0 + r + 0.5 * m, y1 - r - 0.5 * m
+        if lo_x > hi_x or lo_y > hi_y:
+            return None
+        objects = self._reset_objects
+        if objects.any():
+            # metres from each cell centre to the nearest occupied cell's edge
+            dist = cv2.distanceTransform((~objects).astype(np.uint8), cv2.DIST_L2,
+                                         cv2.DIST_MASK_PRECISE) * res - 0.5 * res
+        else:
+            dist = np.full(objects.shape, np.inf)
+        placed = np.asarray(self._reset_placed, dtype=np.float64).reshape(-1, 2)
+
+        def fits(x, y):
+            x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+            i, j = ws.world_to_pixel(x, y)
+            i, j = np.clip(i, 0, dist.shape[0] - 1), np.clip(j, 0, dist.shape[1] - 1)
+            ok = (dist[i, j] >= r + m) & (x >= lo_x) & (x <= hi_x) & (y >= lo_y) & (y <= hi_y)
+            for px, py in placed:  # put down in this reset, not in the heightmap yet
+                ok &= np.hypot(x - px, y - py) >= 2 * r + m
+            return ok
+
+        for _ in range(self.free_spot_samples):
+            x, y = self._rng.uniform(lo_x, hi_x), self._rng.uniform(lo_y, hi_y)
+            if bool(fits(x, y)):
+                return float(x), float(y)
+        h, w = ws.shape
+        jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+        cx, cy = x0 + (jj + 0.5) * res, y0 + (ii + 0.5) * res
+        ok = fits(cx, cy)
+        if not ok.any():
+            return None
+        idx = np.flatnonzero(ok)
+        n = idx[self._rng.integers(len(idx))]
+        return float(cx.flat[n]), float(cy.flat[n])
+
+    def _reposition_one(self, k: int) -> None:
         bx, by = self.bin_slots[k]
-        top = self.workspace.table_z + self.object_height
+        height = self._bin_height.get(k, self.object_height)
+        top = self.workspace.table_z + height
+        carry = self.workspace.table_z + self.object_height + self.approach_height + height
         self._move(self._pose(bx, by, top + self.approach_height))
         self._move(self._pose(bx, by, top - self.press_depth), descent=True)
         self._grip()
-        self._move(self._pose(bx, by, top + self.approach_height + self.object_height))
+        self._move(self._pose(bx, by, carry))
         if not self._held():
             self._release()
             self.bin_pick_failures += 1
             logger.warning("could not pick the object back out of bin slot %d", k)
             return
-        free = np.argwhere(~occupied)
-        if free.size == 0:
+        spot = self._free_spot()
+        if spot is None and self._reset_placed:
+            # the objects put down so far count as discs; look again to see their outlines
+            logger.debug("no free spot with the discs of %d put-down objects; looking again",
+                         len(self._reset_placed))
+            self.go_home()
+            self._reset_objects = self._object_pixels(self.observe().depth[0])
+            self._reset_placed = []
+            spot = self._free_spot()
+        if spot is None:
+            self._move(self._pose(bx, by, carry))
             self._move(self._pose(bx, by, top + 0.005), descent=True)
             self._release()
-            raise RobotFaultError("no free spot left in the workspace to put an object down.")
-        i, j = free[self._rng.integers(len(free))]
-        x, y, _ = self.workspace.pixel_to_world(i, j)
-        self._move(self._pose(x, y, top + self.approach_height + self.object_height))
+            in_ws = self.num_objects - sum(self._bin.values())
+            raise RobotFaultError(
+                f"no free spot left in the workspace to put an object down: {in_ws} of "
+                f"{self.num_objects} objects are in it, each put-down needs a clearance of "
+                f"{1000 * (self.object_radius + self.placement_margin):.0f} mm (footprint "
+                f"radius {1000 * self.object_radius:.0f} mm + margin "
+                f"{1000 * self.placement_margin:.0f} mm) from everything higher than 1 cm; "
+                "clear the workspace, use fewer objects or a smaller placement_margin."
+            )
+        x, y = spot
+        self._move(self._pose(x, y, carry))
         self._move(self._pose(x, y, top + 0.004), descent=True)
         self._release()
         self._bin[k] = False
-        res = self.workspace.resolution
-        r = int(math.ceil((self.object_height * math.sqrt(2) / 2 + 0.5 * self.object_height
-                           + 0.012) / res))
-        cv2.circle(occupied.view(np.uint8), (int(j), int(i)), r, 1, -1)
+        self._bin_height.pop(k, None)
+        self._reset_placed.append((x, y))
+        logger.debug("object from bin slot %d put down at (%.3f, %.3f)", k, x, y)
         self._move(self._pose(x, y, top + self.approach_height))
 
 
@@ -392,14 +513,19 @@ class RealUR5Env(SuctionPickEnv):
             the heightmap grid, as in ``SimUR5Env``.
         reality_gap: a :class:`~csar_torchrl.envs.real.sim_hardware.RealityGap` or its scale
             (simulated hardware only).
-        num_objects, object_size: the cubes (simulated: created; real: counted).
+        object_set: the simulated cell's objects: ``"cubes"`` (default), ``"cylinders"`` or
+            ``"novel"`` (the sim's sets, :mod:`csar_torchrl.envs.objects`); simulated only.
+        num_objects, object_size: the objects (simulated: created; real: counted) and the cube
+            side.
         camera_resolution: simulated camera ``(width, height)``.
         safety_limits, dry_run, reset_mode, operator_prompt, max_recovery_attempts: see
             :class:`HardwareBackend`.
         reward: ``"binary"`` (default; the real robot has no ground-truth centre) or a callable.
         max_steps, max_consecutive_failures, empty_threshold, action_mask, device: as in
             :class:`~csar_torchrl.envs.suction_env.SuctionPickEnv`.
-        seed: seed of the simulated cell and the backend.
+        seed: seed of the simulated cell and the backend. ``env.set_seed(s)`` re-seeds both
+            (a simulated cell is laid out afresh), so ``set_seed(s); reset()`` followed by the
+            same actions gives the same observations and rewards, as in ``SimUR5Env``.
         backend_kwargs: more :class:`HardwareBackend` options (pick geometry, speeds).
 
     Examples:
@@ -423,6 +549,7 @@ class RealUR5Env(SuctionPickEnv):
         workspace_center: tuple[float, float] = (0.45, 0.0),
         table_height: float = 0.0,
         reality_gap=1.0,
+        object_set: str = "cubes",
         num_objects: int = 10,
         object_size: float = 0.065,
         camera_resolution: tuple[int, int] = (1280, 720),
@@ -456,7 +583,8 @@ class RealUR5Env(SuctionPickEnv):
             from csar_torchrl.envs.real.sim_hardware import SimulatedHardware
 
             hardware = owned = SimulatedHardware(
-                workspace, reality_gap=reality_gap, num_objects=num_objects,
+                workspace, reality_gap=reality_gap, object_set=object_set,
+                num_objects=num_objects,
                 object_size=object_size, camera_resolution=camera_resolution, seed=seed,
             )
         if hasattr(hardware, "hardware_set"):  # SimulatedHardware
@@ -473,6 +601,19 @@ class RealUR5Env(SuctionPickEnv):
             )
         if hardware.num_objects is not None:
             num_objects = int(hardware.num_objects)
+        reseed = hardware.reseed
+        if calibration is not None and reseed is not None:  # keep the caller's calibration
+            sim_reseed = reseed
+
+            def reseed(seed):
+                sim_reseed(seed)
+
+        object_height = float(object_size)
+        if hardware.measure_heights:
+            object_height = max(float(object_size), 0.07)
+        extra = dict(object_radius=hardware.object_radius,
+                     measure_heights=bool(hardware.measure_heights), reseed=reseed)
+        extra.update(backend_kwargs)
         calibration = calibration if calibration is not None else hardware.calibration
         if calibration is None:
             raise ValueError(
@@ -483,10 +624,10 @@ class RealUR5Env(SuctionPickEnv):
             backend = HardwareBackend(
                 hardware.arm, hardware.gripper, hardware.camera, calibration, workspace,
                 safety_limits=safety_limits, dry_run=dry_run, num_objects=num_objects,
-                object_height=object_size, bin_slots=hardware.bin_slots,
+                object_height=object_height, bin_slots=hardware.bin_slots,
                 home_pose=hardware.home_pose, reset_mode=reset_mode,
                 operator_prompt=operator_prompt, max_recovery_attempts=max_recovery_attempts,
-                seed=seed, **backend_kwargs,
+                seed=seed, **extra,
             )
         except Exception:
             if owned is not None:
@@ -495,7 +636,8 @@ class RealUR5Env(SuctionPickEnv):
         del hardware, owned  # the env keeps only the backend (and the backend only the safe arm)
         self.config = dict(
             heightmap_size=int(heightmap_size), heightmap_resolution=heightmap_resolution,
-            workspace_size=workspace_size, num_objects=num_objects, object_size=object_size,
+            workspace_size=workspace_size, object_set=object_set, num_objects=num_objects,
+            object_size=object_size,
             camera_resolution=tuple(camera_resolution), reset_mode=reset_mode, seed=seed,
             reality_gap=getattr(reality_gap, "scale", reality_gap), dry_run=dry_run,
         )
@@ -516,7 +658,9 @@ class RealUR5Env(SuctionPickEnv):
 
     @classmethod
     def fast(cls, **kwargs) -> RealUR5Env:
-        """A small, quick configuration: 64x64 heightmaps (7 mm/px), a 320x180 camera."""
+        """A small, quick configuration: 64x64 heightmaps (7 mm/px), a 320x180 camera.
+
+        Every other keyword (``object_set``, ``num_objects``, ``seed``, ...) is passed on."""
         cfg = dict(heightmap_size=64, heightmap_resolution=0.007, camera_resolution=(320, 180))
         cfg.update(kwargs)
         return cls(**cfg)

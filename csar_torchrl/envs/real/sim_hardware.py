@@ -6,7 +6,8 @@ drivers and act on one PyBullet world (:class:`~csar_torchrl.envs.sim.world.PyBu
 the UR5 model of :mod:`csar_torchrl.envs.sim` moved kinematically). The environment sees only
 what a real cell would give it:
 
-* 6.5 cm cubes (the paper's real cubes);
+* 6.5 cm cubes (the paper's real cubes) by default, or the sim's cylinders / novel objects
+  (``object_set``);
 * a 1280x720 RGB-D camera (default) with lens distortion ``(k1, k2, p1, p2, k3)`` — the env gets
   the true intrinsics/distortion, like a factory calibration, and must undistort;
 * Kinect-like depth: noise growing with distance, 1 mm quantisation, missing pixels (random and
@@ -34,7 +35,7 @@ import numpy as np
 
 from csar_torchrl.envs.camera import CameraIntrinsics, CameraPose, PinholeCamera
 from csar_torchrl.envs.heightmap import Workspace
-from csar_torchrl.envs.objects import make_object_specs
+from csar_torchrl.envs.objects import OBJECT_SETS, make_object_specs
 from csar_torchrl.envs.real.calibration import CameraCalibration
 from csar_torchrl.envs.real.interfaces import (
     GripperDriver,
@@ -124,46 +125,69 @@ class RealityGap:
 
 
 class _Cell:
-    """The physical cell: PyBullet world, kinematic UR5 model, the gap's random draws."""
+    """The physical cell: PyBullet world, kinematic UR5 model, the gap's random draws.
+
+    Everything random in the cell comes from :attr:`rng`; :meth:`relayout` re-seeds it and
+    rebuilds the scene (objects, colours, layout), so a seed fixes the whole cell.
+    """
 
     def __init__(self, workspace: Workspace, gap: RealityGap, *, num_objects: int,
-                 object_size: float, seed: int):
+                 object_size: float, object_set: str, seed: int):
         self.workspace = workspace
         self.gap = gap
-        self.rng = np.random.default_rng(seed)
+        self.num_objects = int(num_objects)
+        self.object_size = float(object_size)
+        self.object_set = object_set
+        self.seal = gap.seal_check()
         self.world = PyBulletWorld(workspace)
-        specs = make_object_specs("cubes", num_objects, self.rng, size=object_size)
+        self.relayout(seed)
+
+    def relayout(self, seed: int) -> None:
+        """Re-seed :attr:`rng`, rebuild the objects and lay them out at random (as an operator
+        would set the cell up); the arm model starts at home, holding nothing."""
+        self.rng = np.random.default_rng(int(seed))
+        specs = make_object_specs(self.object_set, self.num_objects, self.rng,
+                                  size=self.object_size)
         self.world.build(specs)
         self.robot = UR5(self.world, motion="kinematic")
-        self.seal = gap.seal_check()
-        self.object_size = float(object_size)
         self.scatter_objects()
+
+    @property
+    def max_footprint_radius(self) -> float:
+        """Largest object footprint radius (centre to farthest point of its outline)."""
+        return max(s.footprint_radius for s in self.world.object_specs.values())
+
+    @property
+    def max_object_height(self) -> float:
+        return max(s.height for s in self.world.object_specs.values())
 
     def scatter_objects(self) -> None:
         """The operator's initial layout: objects at random, not touching (restarts the layout
         when random sequential placement gets stuck)."""
         ws = self.workspace
         (x0, x1), (y0, y1), _ = ws.bounds
-        r = self.object_size * math.sqrt(2) / 2
+        bodies = list(self.world.object_ids)
+        radii = [self.world.object_specs[b].footprint_radius for b in bodies]
         for _ in range(100):
-            placed: list[tuple[float, float]] = []
-            for _ in self.world.object_ids:
+            placed: list[tuple[float, float, float]] = []
+            for r in radii:
                 for _ in range(300):
                     x = self.rng.uniform(x0 + r + 0.01, x1 - r - 0.01)
                     y = self.rng.uniform(y0 + r + 0.01, y1 - r - 0.01)
-                    if all(math.hypot(x - px, y - py) >= 2 * r + 0.005 for px, py in placed):
-                        placed.append((x, y))
+                    if all(math.hypot(x - px, y - py) >= r + pr + 0.005
+                           for px, py, pr in placed):
+                        placed.append((x, y, r))
                         break
                 else:
                     break
-            if len(placed) == len(self.world.object_ids):
+            if len(placed) == len(bodies):
                 break
         else:
             raise ValueError(
-                f"SimulatedHardware: cannot lay out {len(self.world.object_ids)} cubes of "
-                f"{self.object_size} m in the workspace; use fewer or smaller cubes."
+                f"SimulatedHardware: cannot lay out {len(bodies)} {self.object_set} (footprint "
+                f"radius up to {max(radii):.3f} m) in the workspace; use fewer or smaller objects."
             )
-        for body, (x, y) in zip(self.world.object_ids, placed, strict=True):
+        for body, (x, y, _) in zip(bodies, placed, strict=True):
             self.world.place_object(body, x, y, float(self.rng.uniform(-math.pi, math.pi)))
 
     def surface_height(self, xy, *, top: float, bottom: float) -> float:
@@ -202,6 +226,13 @@ class SimulatedArm(KinematicArm):
         super().__init__(home_pose=home, tcp_offset=(0, 0, CUP_LENGTH, 0, 0, 0),
                          contact_check=self._contact)
         cell.move_model(self.home_pose[:3])
+
+    def reset_home(self) -> None:
+        """Back at home, no protective stop (after the cell was re-laid out)."""
+        self._q = self.home_q.copy()
+        self._pose = self.home_pose.copy()
+        self._pstop = False
+        self.cell.move_model(self.home_pose[:3])
 
     def _contact(self, start, target):
         if target[2] >= start[2] - 1e-6:
@@ -291,8 +322,12 @@ class SimulatedRGBDCamera(RGBDCamera):
         self.cell = cell
         self.true_camera = camera
         gap = cell.gap
-        rng = cell.rng
         self._distortion = np.asarray([gap.s(v) for v in gap.distortion], dtype=np.float64)
+        self.draw_response()
+
+    def draw_response(self) -> None:
+        """Draw the colour response and lighting gradient from the cell's generator."""
+        gap, rng, camera = self.cell.gap, self.cell.rng, self.true_camera
         self.gain = 1.0 + rng.normal(0.0, gap.s(gap.color_gain_std), 3)
         self.offset = rng.normal(0.0, gap.s(gap.color_offset_std), 3)
         k = camera.intrinsics
@@ -343,11 +378,14 @@ class SimulatedHardware:
 
     Keyword Args:
         reality_gap: a :class:`RealityGap` or its ``scale`` as a float.
-        num_objects: cubes on the table.
-        object_size: cube side (default 0.065 m, the paper's real cubes).
+        object_set: ``"cubes"`` (default), ``"cylinders"`` or ``"novel"`` — the sim's object sets
+            (:func:`~csar_torchrl.envs.objects.make_object_specs`).
+        num_objects: objects on the table.
+        object_size: cube side (default 0.065 m, the paper's real cubes; cubes only).
         camera_resolution: ``(width, height)`` (default 1280x720).
         camera_height: camera above the table (metres); ``fov_y_deg`` its vertical field of view.
-        seed: all random draws (layout, gap, noise).
+        seed: all random draws (objects, layout, gap, noise, calibration error);
+            :meth:`reseed` redraws them all, as a fresh ``SimulatedHardware(seed=...)`` would.
 
     Attributes:
         arm, gripper, camera: the drivers. ``calibration``: what a calibration procedure would
@@ -367,6 +405,7 @@ class SimulatedHardware:
         workspace: Workspace,
         *,
         reality_gap: RealityGap | float = 1.0,
+        object_set: str = "cubes",
         num_objects: int = 10,
         object_size: float = 0.065,
         camera_resolution: tuple[int, int] = (1280, 720),
@@ -376,11 +415,18 @@ class SimulatedHardware:
     ):
         gap = reality_gap if isinstance(reality_gap, RealityGap) else RealityGap(
             scale=float(reality_gap))
+        if object_set not in OBJECT_SETS:
+            raise ValueError(
+                f"SimulatedHardware: unknown object_set {object_set!r}; use one of "
+                f"{', '.join(repr(o) for o in OBJECT_SETS)}."
+            )
+        if int(num_objects) < 1:
+            raise ValueError(f"SimulatedHardware: num_objects must be >= 1, got {num_objects}.")
         self.gap = gap
         self.workspace = workspace
+        self.object_set = object_set
         self.cell = _Cell(workspace, gap, num_objects=num_objects, object_size=object_size,
-                          seed=seed)
-        rng = self.cell.rng
+                          object_set=object_set, seed=seed)
         cx, cy = workspace.center
         w, h = camera_resolution
         # mounted a little off-centre and tilted, as a real camera on a frame would be
@@ -392,8 +438,12 @@ class SimulatedHardware:
         self.arm = SimulatedArm(self.cell)
         self.gripper = SimulatedSuctionGripper(self.cell)
         self.camera = SimulatedRGBDCamera(self.cell, camera)
-        # calibration error: a random translation of the given norm and rotation of the given
-        # angle, applied in the camera frame
+        self.calibration = self._draw_calibration()
+
+    def _draw_calibration(self) -> CameraCalibration:
+        """What a calibration would measure: the truth times a random error (a translation of
+        the gap's norm and a rotation of its angle, in the camera frame)."""
+        gap, rng = self.gap, self.cell.rng
         dt = rng.normal(size=3)
         dt *= gap.s(gap.extrinsic_translation_error) / max(np.linalg.norm(dt), 1e-12)
         axis = rng.normal(size=3)
@@ -401,10 +451,20 @@ class SimulatedHardware:
         dr = rotvec_to_matrix(axis * math.radians(gap.s(gap.extrinsic_rotation_error_deg)))
         err = np.eye(4)
         err[:3, :3], err[:3, 3] = dr, dt
-        self.calibration = CameraCalibration(
-            self.T_base_camera_true @ err, camera.intrinsics, self.camera.distortion,
+        return CameraCalibration(
+            self.T_base_camera_true @ err, self.camera.intrinsics, self.camera.distortion,
             method="simulated", meta={"reality_gap": gap.scale},
         )
+
+    def reseed(self, seed: int) -> CameraCalibration:
+        """Re-seed the cell: new objects and layout, colour response and calibration error,
+        drawn exactly as ``SimulatedHardware(..., seed=seed)`` draws them; the arm goes home
+        and the gripper lets go. Returns the new :attr:`calibration`."""
+        self.cell.relayout(seed)
+        self.arm.reset_home()
+        self.camera.draw_response()
+        self.calibration = self._draw_calibration()
+        return self.calibration
 
     @property
     def home_pose(self) -> np.ndarray:
@@ -415,12 +475,16 @@ class SimulatedHardware:
         """The drivers, calibration, home and bin as :class:`RealUR5Env` takes them."""
         n = len(self.cell.world.object_ids)
         return HardwareSet(self.arm, self.gripper, self.camera, self.calibration,
-                           home_pose=self.home_pose, bin_slots=self.bin_slots(n), num_objects=n)
+                           home_pose=self.home_pose, bin_slots=self.bin_slots(n), num_objects=n,
+                           object_radius=self.cell.max_footprint_radius,
+                           measure_heights=self.object_set != "cubes",
+                           reseed=self.reseed)
 
     def bin_slots(self, n: int) -> list[tuple[float, float]]:
-        """Places beside the workspace (``-y`` side) where picked cubes are put down."""
+        """Places beside the workspace (``-y`` side) where picked objects are put down."""
         (x0, _), (y0, _), _ = self.workspace.bounds
-        pitch = self.cell.object_size + 0.02
+        size = self.cell.object_size if self.object_set == "cubes" else 0.07
+        pitch = size + 0.02
         return [(x0 + 0.05 + pitch * (k % 5), y0 - 0.07 - pitch * (k // 5)) for k in range(n)]
 
     def true_object_positions(self) -> list[np.ndarray]:
