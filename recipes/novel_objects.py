@@ -42,7 +42,9 @@ def main(cfg: DictConfig) -> None:
     env_name = cfg.eval_env
     if env_name == "auto":  # the real env, if it can place other objects; else the sim env
         target = get_class(csar_cfg.env.real._target_)
-        env_name = "real" if cfg.object_set_key in inspect.signature(target).parameters else "sim"
+        # signature of __init__: EnvBase's metaclass hides the class's own signature
+        params = inspect.signature(target.__init__).parameters
+        env_name = "real" if cfg.object_set_key in params else "sim"
         if env_name == "sim":
             print(f"{target.__name__} has no {cfg.object_set_key!r} argument: evaluating the real "
                   "agent in the sim env (same heightmap grid) on each object set")
