@@ -5,6 +5,11 @@ PYTHON_BOOTSTRAP ?= python3.11
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.csar_torchrl-installed
 
+# A shared VENV may hold an editable install of another clone: reinstall for this one.
+ifneq ($(shell cat $(STAMP) 2>/dev/null),$(CURDIR))
+.PHONY: $(STAMP)
+endif
+
 .PHONY: venv install test demo lint bench clean
 
 venv: $(STAMP)
@@ -15,7 +20,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet torch==2.14.1 torchvision==0.29.1
 	$(PY) -m pip install --quiet -e ".[dev]"
-	@touch $(STAMP)
+	@echo "$(CURDIR)" > $(STAMP)
 
 install: $(STAMP)
 
