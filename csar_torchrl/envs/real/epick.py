@@ -26,6 +26,7 @@ answered ``?``. :class:`EPickSocketGripper` speaks that protocol;
 
 from __future__ import annotations
 
+import abc
 import logging
 import socket
 import threading
@@ -67,12 +68,14 @@ class _EPickLogic(GripperDriver):
         self.release_pressure = int(release_pressure)
         self.poll_interval = float(poll_interval)
 
-    # transports implement these two
+    # the transports (URCap socket, Modbus RTU) implement these two
+    @abc.abstractmethod
     def set_vars(self, **values: int) -> None:
-        raise NotImplementedError
+        """Writes EPick registers (``ACT``, ``GTO``, ``MOD``, ``PR``, ...) in one command."""
 
+    @abc.abstractmethod
     def get_var(self, name: str) -> int:
-        raise NotImplementedError
+        """Reads one EPick register (``STA``, ``OBJ``, ``FLT``, ...)."""
 
     def _check_fault(self) -> None:
         flt = self.get_var("FLT")
