@@ -109,6 +109,39 @@ class Workspace:
             z_max=z_max,
         )
 
+    @classmethod
+    def for_heightmap(
+        cls,
+        center: tuple[float, float],
+        *,
+        heightmap_size: int,
+        resolution: float,
+        size: float,
+        table_height: float = 0.0,
+    ) -> Workspace:
+        """The square workspace of side ``size`` that an env's ``heightmap_size`` must tile.
+
+        Raises:
+            ValueError: ``size / resolution`` is not ``heightmap_size`` pixels (the message
+                gives the resolution that fits).
+        """
+        if int(heightmap_size) != heightmap_size or heightmap_size < 8:
+            raise ValueError(f"heightmap_size must be an integer >= 8, got {heightmap_size}.")
+        n = size / resolution
+        if abs(n - round(n)) > 1e-6 or round(n) != heightmap_size:
+            raise ValueError(
+                f"heightmap_size {heightmap_size} does not match the workspace: "
+                f"{size} m at {resolution} m/px is {n:.3f} px; pass "
+                f"heightmap_resolution={size / heightmap_size:.6g} (or a "
+                "workspace_size equal to heightmap_size * heightmap_resolution)."
+            )
+        workspace = cls.centered(
+            center, size=size, resolution=resolution, z_min=table_height,
+            z_max=table_height + 0.3,
+        )
+        workspace.check_size(int(heightmap_size))
+        return workspace
+
     @property
     def shape(self) -> tuple[int, int]:
         """Heightmap ``(H, W)``: rows along y, columns along x."""

@@ -87,21 +87,10 @@ class SimUR5Env(SuctionPickEnv):
         seed: int = 0,
         device: torch.device | str | None = "cpu",
     ) -> None:
-        if int(heightmap_size) != heightmap_size or heightmap_size < 8:
-            raise ValueError(f"heightmap_size must be an integer >= 8, got {heightmap_size}.")
-        n = workspace_size / heightmap_resolution
-        if abs(n - round(n)) > 1e-6 or round(n) != heightmap_size:
-            raise ValueError(
-                f"heightmap_size {heightmap_size} does not match the workspace: "
-                f"{workspace_size} m at {heightmap_resolution} m/px is {n:.3f} px; pass "
-                f"heightmap_resolution={workspace_size / heightmap_size:.6g} (or a "
-                "workspace_size equal to heightmap_size * heightmap_resolution)."
-            )
-        workspace = Workspace.centered(
-            workspace_center, size=workspace_size, resolution=heightmap_resolution,
-            z_min=table_height, z_max=table_height + 0.3,
+        workspace = Workspace.for_heightmap(
+            workspace_center, heightmap_size=heightmap_size, resolution=heightmap_resolution,
+            size=workspace_size, table_height=table_height,
         )
-        workspace.check_size(int(heightmap_size))
         backend = PyBulletBackend(
             workspace, object_set=object_set, num_objects=num_objects,
             object_size=object_size, camera=camera, pinhole_camera=pinhole_camera,
@@ -112,15 +101,11 @@ class SimUR5Env(SuctionPickEnv):
             workspace_size=workspace_size, object_set=object_set, num_objects=num_objects,
             object_size=object_size, camera=camera, motion=motion, seed=seed,
         )
-        try:
-            super().__init__(
-                backend, reward=reward, max_steps=max_steps,
-                max_consecutive_failures=max_consecutive_failures,
-                empty_threshold=empty_threshold, action_mask=action_mask, device=device,
-            )
-        except Exception:
-            backend.close()
-            raise
+        super().__init__(
+            backend, reward=reward, max_steps=max_steps,
+            max_consecutive_failures=max_consecutive_failures,
+            empty_threshold=empty_threshold, action_mask=action_mask, device=device,
+        )
 
     def object_positions(self) -> list[tuple[float, float, float]]:
         """World positions (bounding-box centres) of the objects inside the workspace."""

@@ -157,6 +157,17 @@ class SuctionPickEnv(EnvBase):
         mask_min_height: float = 0.005,
         device: torch.device | str | None = "cpu",
     ) -> None:
+        try:
+            self._init(backend, reward=reward, max_steps=max_steps,
+                       max_consecutive_failures=max_consecutive_failures,
+                       empty_threshold=empty_threshold, action_mask=action_mask,
+                       mask_min_height=mask_min_height, device=device)
+        except Exception:
+            backend.close()  # the env owns its backend: a failed construction releases it
+            raise
+
+    def _init(self, backend, *, reward, max_steps, max_consecutive_failures, empty_threshold,
+              action_mask, mask_min_height, device) -> None:
         super().__init__(device=device, batch_size=torch.Size([]))
         for name, value in (
             ("max_steps", max_steps),

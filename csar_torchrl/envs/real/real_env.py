@@ -567,16 +567,9 @@ class RealUR5Env(SuctionPickEnv):
         device: torch.device | str | None = "cpu",
         **backend_kwargs,
     ):
-        n = workspace_size / heightmap_resolution
-        if abs(n - round(n)) > 1e-6 or round(n) != heightmap_size:
-            raise ValueError(
-                f"heightmap_size {heightmap_size} does not match the workspace: "
-                f"{workspace_size} m at {heightmap_resolution} m/px is {n:.3f} px; pass "
-                f"heightmap_resolution={workspace_size / heightmap_size:.6g}."
-            )
-        workspace = Workspace.centered(
-            workspace_center, size=workspace_size, resolution=heightmap_resolution,
-            z_min=table_height, z_max=table_height + 0.3,
+        workspace = Workspace.for_heightmap(
+            workspace_center, heightmap_size=heightmap_size, resolution=heightmap_resolution,
+            size=workspace_size, table_height=table_height,
         )
         owned = None  # hardware built here is closed here if the env cannot be built
         if hardware is None:
@@ -641,15 +634,11 @@ class RealUR5Env(SuctionPickEnv):
             camera_resolution=tuple(camera_resolution), reset_mode=reset_mode, seed=seed,
             reality_gap=getattr(reality_gap, "scale", reality_gap), dry_run=dry_run,
         )
-        try:
-            super().__init__(
-                backend, reward=reward, max_steps=max_steps,
-                max_consecutive_failures=max_consecutive_failures,
-                empty_threshold=empty_threshold, action_mask=action_mask, device=device,
-            )
-        except Exception:
-            backend.close()
-            raise
+        super().__init__(
+            backend, reward=reward, max_steps=max_steps,
+            max_consecutive_failures=max_consecutive_failures,
+            empty_threshold=empty_threshold, action_mask=action_mask, device=device,
+        )
 
     @property
     def protective_stop(self) -> bool:
