@@ -28,9 +28,9 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Categorical
 
+from csar_torchrl.experiments.studies import machine_info
 from csar_torchrl.modules import SuctionNet
 from csar_torchrl.training import PixelDQNAgent
-from csar_torchrl.training.studies import machine_info
 
 OUT = Path(__file__).resolve().parent / "results" / "bench_agent_speed.json"
 

@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from csar_torchrl.training import write_json
+from csar_torchrl.experiments import write_json
+from csar_torchrl.experiments.studies import compose_csar_config, machine_info
 from csar_torchrl.training.evaluate import (
     FrozenEvalHook,
     evaluate_cells,
@@ -38,7 +39,6 @@ from csar_torchrl.training.evaluate import (
     make_baselines,
     plot_eval_table,
 )
-from csar_torchrl.training.studies import compose_csar_config, machine_info
 
 REPO = Path(__file__).resolve().parents[1]
 CSAR_CONFIG = REPO / "recipes" / "config" / "csar"
@@ -63,7 +63,7 @@ def baselines(args) -> None:
 
 
 def train_run(args) -> None:
-    from csar_torchrl.training.experiment import ensure_pretrained, train
+    from csar_torchrl.experiments.experiment import ensure_pretrained, train
 
     cfg = _cfg(args.override)
     torch.set_num_threads(1)
@@ -82,7 +82,8 @@ def train_run(args) -> None:
                     total_steps=int(cfg.total_steps), seed=args.seed, init_state=init_state,
                     extra_summary={"pretrained": info}, eval_hook=hook)
     # the final frozen agents and the pre-trained start, on every cell
-    from csar_torchrl.training import build_agents, load_pretrained
+    from csar_torchrl.experiments import build_agents
+    from csar_torchrl.training import load_pretrained
     from csar_torchrl.training.evaluate import make_eval_env
 
     env = make_eval_env(cfg, "real", "cubes")

@@ -28,9 +28,9 @@ from omegaconf import OmegaConf
 from torchrl.envs.utils import step_mdp
 
 from csar_torchrl.envs import SimUR5Env
+from csar_torchrl.experiments.studies import machine_info
 from csar_torchrl.modules import SuctionNet
 from csar_torchrl.training import PixelDQNAgent
-from csar_torchrl.training.studies import machine_info
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "recipes" / "config" / "pretrain_sim" / "config.yaml"

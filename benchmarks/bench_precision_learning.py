@@ -28,9 +28,9 @@ import numpy as np
 import torch
 
 from csar_torchrl.envs import SimUR5Env
+from csar_torchrl.experiments.studies import machine_info
 from csar_torchrl.training import PixelDQNAgent
 from csar_torchrl.training.evaluate import evaluate_greedy
-from csar_torchrl.training.studies import machine_info
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_learning  # noqa: E402  (the same setup, loop and curve helpers)

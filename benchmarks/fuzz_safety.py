@@ -819,7 +819,7 @@ def main(argv=None) -> int:
                         help="results JSON (default benchmarks/results/fuzz_safety.json; with "
                              "--safety-file nothing is written unless --out is given)")
     args = parser.parse_args(argv)
-    from csar_torchrl.training.studies import machine_info
+    from csar_torchrl.experiments.studies import machine_info
 
     safety = load_safety(args.safety_file)
     commit = _git_commit()  # the code under test, read before the run

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import torch
 
-from csar_torchrl.training.studies import format_study, run_study
+from csar_torchrl.experiments.studies import format_study, run_study
 
 REPO = Path(__file__).resolve().parents[1]
 CSAR_CONFIG = REPO / "recipes" / "config" / "csar"

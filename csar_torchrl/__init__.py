@@ -7,7 +7,10 @@ Sub-packages, upstream to downstream:
 - :mod:`csar_torchrl.objectives`: the pixel-wise DQN loss set-up.
 - :mod:`csar_torchrl.data`: replay buffers.
 - :mod:`csar_torchrl.consensus`: topologies, Laplacian mixing, hooks, torch.distributed mixing.
-- :mod:`csar_torchrl.training`: the CSAR loop over M agents, strategies, metrics, checkpoints.
+- :mod:`csar_torchrl.training`: the agent, the CSAR loop over M agents, the runner, strategies,
+  metrics, agent checkpoints, frozen evaluation (the library ends here).
+- :mod:`csar_torchrl.experiments`: the application on top: recipe configs, run folders, run
+  checkpoints, studies, plots, the distributed rank. No library package imports it.
 
 ``import csar_torchrl`` registers the Gymnasium id :data:`GYM_ID`
 (``"csar_torchrl/SuctionPick-v0"``, the simulated suction task) without importing the simulator:

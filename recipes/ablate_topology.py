@@ -13,11 +13,11 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from csar_torchrl.training.config_validation import (
+from csar_torchrl.experiments.config_validation import (
     validate_recipe_config,
     validate_study_variants,
 )
-from csar_torchrl.training.studies import format_study, run_study
+from csar_torchrl.experiments.studies import format_study, run_study
 
 CSAR_CONFIG = Path(__file__).resolve().parent / "config" / "csar"
 

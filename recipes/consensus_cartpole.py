@@ -37,7 +37,7 @@ from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 
 from csar_torchrl.consensus import ConsensusHook, ConsensusMixer, Topology
-from csar_torchrl.training.config_validation import validate_recipe_config
+from csar_torchrl.experiments.config_validation import validate_recipe_config
 
 
 def make_env(env_name: str, seed: int) -> TransformedEnv:

@@ -15,7 +15,7 @@ with every sim robot; Metropolis weights). See csar_torchrl/training/csar.py for
 import hydra
 from omegaconf import DictConfig
 
-from csar_torchrl.training import format_summary, run_experiment
+from csar_torchrl.experiments import format_summary, run_experiment
 
 
 @hydra.main(config_path="config/csar", config_name="config", version_base=None)

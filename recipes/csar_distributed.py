@@ -13,7 +13,7 @@ iteration every rank picks with its robot, back-propagates its TD loss, and mixe
 net with its graph neighbours' (DistributedConsensusMixer, CTA or ATC) before/after the
 optimizer step. Launching across machines, faults, restarts and the security note (no
 authentication, no encryption: trusted private networks only): README.md, "Distributed". The
-per-rank loop: csar_torchrl/training/distributed_run.py.
+per-rank loop: csar_torchrl/experiments/distributed_run.py.
 """
 
 import os
@@ -21,8 +21,8 @@ import os
 import hydra
 from omegaconf import DictConfig
 
-from csar_torchrl.training.config_validation import validate_recipe_config
-from csar_torchrl.training.distributed_run import main as run_rank
+from csar_torchrl.experiments.config_validation import validate_recipe_config
+from csar_torchrl.experiments.distributed_run import main as run_rank
 
 
 @hydra.main(config_path="config/csar_distributed", config_name="config", version_base=None)

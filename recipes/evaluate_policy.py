@@ -18,7 +18,8 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from csar_torchrl.training import write_json
+from csar_torchrl.experiments import write_json
+from csar_torchrl.experiments.studies import compose_csar_config, machine_info
 from csar_torchrl.training.evaluate import (
     evaluate_cells,
     format_table,
@@ -26,7 +27,6 @@ from csar_torchrl.training.evaluate import (
     make_baselines,
     plot_eval_table,
 )
-from csar_torchrl.training.studies import compose_csar_config, machine_info
 
 CSAR_CONFIG = Path(__file__).resolve().parent / "config" / "csar"
 

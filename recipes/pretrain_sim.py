@@ -25,14 +25,15 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from csar_torchrl.training import load_checkpoint, save_checkpoint, train
-from csar_torchrl.training.config_validation import validate_recipe_config
-from csar_torchrl.training.run_dir import (
+from csar_torchrl.experiments import train
+from csar_torchrl.experiments.config_validation import validate_recipe_config
+from csar_torchrl.experiments.run_dir import (
     RESUME_OPERATIONAL,
     prepare_run_dir,
     resolve_run_dir,
     write_run_config,
 )
+from csar_torchrl.training import load_checkpoint, save_checkpoint
 
 # may differ on resume: max_steps extends the budget
 OPERATIONAL = (*RESUME_OPERATIONAL, "train.max_steps")

@@ -1,4 +1,9 @@
-"""Training: the pixel DQN agent, checkpoints, the CSAR loop, strategies, metrics, plots."""
+"""Training (the library): the pixel DQN agent, checkpoints, the CSAR loop, the runner, strategies,
+metrics and frozen evaluation.
+
+Nothing here reads run folders or recipe configs; that is the application,
+:mod:`csar_torchrl.experiments`, which builds on this package (never the other way round).
+"""
 
 from csar_torchrl.training.agent import PixelDQNAgent
 from csar_torchrl.training.checkpoint import (
@@ -14,19 +19,7 @@ from csar_torchrl.training.checkpoint import (
     verify_file_digests,
 )
 from csar_torchrl.training.csar import CSARLoop, derive_seed
-from csar_torchrl.training.experiment import (
-    build_agents,
-    build_envs,
-    ensure_pretrained,
-    format_summary,
-    run_experiment,
-    seed_everything,
-    train,
-)
 from csar_torchrl.training.metrics import SuccessTracker, steps_to_threshold, windowed_success
-from csar_torchrl.training.plotting import plot_run, plot_seed_curves
-from csar_torchrl.training.run_checkpoint import CheckpointFallbackWarning, RunCheckpointer
-from csar_torchrl.training.run_dir import RunLogger, prepare_run_dir, write_json
 from csar_torchrl.training.strategies import (
     STRATEGIES,
     RobotLayout,
@@ -44,28 +37,14 @@ __all__ = [
     "restore_rng_state",
     "save_agent_checkpoint",
     "load_agent_checkpoint",
-    "CSARLoop",
-    "derive_seed",
-    "build_agents",
-    "build_envs",
-    "ensure_pretrained",
-    "format_summary",
-    "run_experiment",
-    "seed_everything",
-    "train",
-    "SuccessTracker",
-    "steps_to_threshold",
-    "windowed_success",
-    "plot_run",
-    "plot_seed_curves",
-    "RunCheckpointer",
-    "CheckpointFallbackWarning",
     "content_sha256",
     "file_digests",
     "verify_file_digests",
-    "RunLogger",
-    "prepare_run_dir",
-    "write_json",
+    "CSARLoop",
+    "derive_seed",
+    "SuccessTracker",
+    "steps_to_threshold",
+    "windowed_success",
     "STRATEGIES",
     "RobotLayout",
     "load_pretrained",

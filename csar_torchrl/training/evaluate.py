@@ -447,7 +447,7 @@ def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_
     """The eval env of a cell: the run's ``env.sim`` / ``env.real`` with ``object_set``."""
     from omegaconf import OmegaConf
 
-    from csar_torchrl.training.experiment import make_env
+    from csar_torchrl.experiments.experiment import make_env
 
     kind = "real" if robot == "real" else "sim"
     if kind not in cfg.env:
@@ -637,7 +637,7 @@ class FrozenEvalHook:
         return out
 
     def _write(self, tracker: Any) -> None:
-        from csar_torchrl.training.run_dir import write_json
+        from csar_torchrl.experiments.run_dir import write_json
 
         write_json(self.run_dir / "frozen_eval.json",
                    {**self.summary(), "history": self.history})

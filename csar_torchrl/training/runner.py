@@ -1,8 +1,8 @@
 """The one outer training loop: a CSAR iteration per step, then logging, callbacks, checkpoints.
 
-:class:`Runner` is used by every strategy of :func:`~csar_torchrl.training.experiment.train`
+:class:`Runner` is used by every strategy of :func:`~csar_torchrl.experiments.experiment.train`
 (sim-only pre-training included) and by each rank of
-:class:`~csar_torchrl.training.distributed_run.DistributedCSARRun`. One step::
+:class:`~csar_torchrl.experiments.distributed_run.DistributedCSARRun`. One step::
 
     pre_step ops                              (e.g. a test's fault injection)
     out = loop.step()                         one CSAR iteration (Algorithm 1), mixing included
@@ -20,7 +20,7 @@ names follow TorchRL's ``Trainer.register_op``); each is called as ``op(step=, o
 
 Determinism: at step 0 and at every boundary the envs are reset with seeds derived from
 ``(seed, robot, step)`` before the RNG states are captured, so a run resumed from a checkpoint
-replays the same steps as an uninterrupted one (see :mod:`csar_torchrl.training.experiment`).
+replays the same steps as an uninterrupted one (see :mod:`csar_torchrl.experiments.experiment`).
 """
 
 from __future__ import annotations
@@ -86,8 +86,8 @@ class Runner:
         agents: the agents whose replay and weights the checkpointer saves.
         tracker: a :class:`~csar_torchrl.training.metrics.SuccessTracker` over the robots.
         logger: anything with ``log(scalars, step)`` (a
-            :class:`~csar_torchrl.training.run_dir.RunLogger`).
-        checkpointer: a :class:`~csar_torchrl.training.run_checkpoint.RunCheckpointer`.
+            :class:`~csar_torchrl.experiments.run_dir.RunLogger`).
+        checkpointer: a :class:`~csar_torchrl.experiments.run_checkpoint.RunCheckpointer`.
         total_steps: the last step.
         every: checkpoint (and env reset) period in steps.
         reset_envs: ``"rebuild"``, ``"reseed"`` or ``"none"`` (no resets; a physical robot).

@@ -105,7 +105,7 @@ def test_plain_launch_binds_the_store_to_loopback_only(tmp_path):
 
 
 @pytest.mark.parametrize("path", ["csar_torchrl/consensus/distributed.py",
-                                  "csar_torchrl/training/distributed_run.py"])
+                                  "csar_torchrl/experiments/distributed_run.py"])
 def test_no_pickling_collectives_or_private_torch_apis(path):
     tree = ast.parse((REPO / path).read_text())
     used = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}

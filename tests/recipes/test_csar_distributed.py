@@ -17,9 +17,10 @@ from pathlib import Path
 import pytest
 from torchrl.data import Categorical
 
+from csar_torchrl.experiments import RunCheckpointer
+from csar_torchrl.experiments.distributed_run import EXIT_PEER_FAILURE, rank_names
 from csar_torchrl.modules import SuctionNet
-from csar_torchrl.training import PixelDQNAgent, RunCheckpointer, load_checkpoint
-from csar_torchrl.training.distributed_run import EXIT_PEER_FAILURE, rank_names
+from csar_torchrl.training import PixelDQNAgent, load_checkpoint
 from tests.recipes.faults import fault_args
 
 REPO = Path(__file__).resolve().parents[2]

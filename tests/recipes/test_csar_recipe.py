@@ -15,8 +15,9 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from csar_torchrl.experiments import run_experiment
 from csar_torchrl.modules import SuctionNet
-from csar_torchrl.training import load_checkpoint, run_experiment, steps_to_threshold
+from csar_torchrl.training import load_checkpoint, steps_to_threshold
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG_DIR = REPO / "recipes" / "config" / "csar"
@@ -141,7 +142,7 @@ def test_resume_after_sigkill_matches_uninterrupted(tmp_path):
 
 
 def test_pretrain_cache_levels_do_not_depend_on_request_order(tmp_path):
-    from csar_torchrl.training import ensure_pretrained
+    from csar_torchrl.experiments import ensure_pretrained
 
     def cfg(name):
         return _cfg(tmp_path, f"env.sim._target_={STANDIN}", "+env.sim.cube_px=6",

@@ -13,7 +13,8 @@ from pathlib import Path
 import torch
 import yaml
 
-from csar_torchrl.training import RunCheckpointer, load_checkpoint
+from csar_torchrl.experiments import RunCheckpointer
+from csar_torchrl.training import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPE = ROOT / "recipes" / "pretrain_sim.py"

@@ -12,8 +12,10 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 
 from csar_torchrl.envs import SimUR5Env
+from csar_torchrl.experiments import train
+from csar_torchrl.experiments.studies import compose_csar_config
 from csar_torchrl.modules import DepthHeuristicPolicy, SuctionNet
-from csar_torchrl.training import PixelDQNAgent, derive_seed, save_checkpoint, train
+from csar_torchrl.training import PixelDQNAgent, derive_seed, save_checkpoint
 from csar_torchrl.training.evaluate import (
     HELDOUT_SEED_BASE,
     FrozenEvalHook,
@@ -28,7 +30,6 @@ from csar_torchrl.training.evaluate import (
     make_baselines,
     wilson_interval,
 )
-from csar_torchrl.training.studies import compose_csar_config
 from tests.training.standin_env import StandInSuctionEnv
 
 REPO = Path(__file__).resolve().parents[2]

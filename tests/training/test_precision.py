@@ -232,7 +232,7 @@ def test_config_key_agent_precision_reaches_the_agents(monkeypatch):
 
     from omegaconf import OmegaConf
 
-    from csar_torchrl.training.experiment import _pretrain_parts, build_agents
+    from csar_torchrl.experiments.experiment import _pretrain_parts, build_agents
 
     root = Path(__file__).resolve().parents[2] / "recipes" / "config"
     for recipe in ("csar", "csar_distributed", "pretrain_sim"):

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import pytest
 
-from csar_torchrl.training import RunCheckpointer, load_checkpoint
+from csar_torchrl.experiments import RunCheckpointer
+from csar_torchrl.experiments.run_dir import RunLogger
+from csar_torchrl.training import load_checkpoint
 from csar_torchrl.training.metrics import SuccessTracker
-from csar_torchrl.training.run_dir import RunLogger
 from csar_torchrl.training.runner import Runner, instantiate_callbacks
 
 

@@ -138,7 +138,7 @@ def test_the_oracle_shares_no_code_with_the_safety_layer():
     project = {m: names for m, names in imported.items() if m.startswith("csar_torchrl")}
     assert set(project) <= {"csar_torchrl.atomic_io", "csar_torchrl.envs.real.interfaces",
                             "csar_torchrl.envs.real.safety", "csar_torchrl.envs.real.se3",
-                            "csar_torchrl.training.studies"}
+                            "csar_torchrl.experiments.studies"}
     # se3 (the layer's SE(3) maths) only for load_safety's alias of its pre-split name
     se3_users = {fn.name for fn in ast.walk(tree) if isinstance(fn, ast.FunctionDef)
                  and any(isinstance(n, ast.Import) and n.names[0].name.endswith(".se3")

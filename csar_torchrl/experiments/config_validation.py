@@ -7,7 +7,8 @@ checkpoint, ``reality_gap=nan`` trained on blank observations). Unknown keys (ty
 too, with the closest known key suggested; in a section of keyword arguments (``env.sim``,
 ``net``, ``agent``) the known keys are the parameters of the class it builds.
 
-:data:`SCHEMAS` holds one schema per recipe (rules from :mod:`csar_torchrl.training.config_rules`)
+:data:`SCHEMAS` holds one schema per recipe (rules from
+:mod:`csar_torchrl.experiments.config_rules`)
 and :func:`validate_recipe_config` checks against it. Every key of a recipe's own
 ``config.yaml`` must be in its schema (a test composes every recipe and preset): add a rule here
 with any new option.
@@ -19,7 +20,7 @@ Examples:
     ...      "out_dir": "runs"}))
     Traceback (most recent call last):
     ...
-    csar_torchrl.training.config_rules.ConfigError: invalid config:
+    csar_torchrl.experiments.config_rules.ConfigError: invalid config:
       num_sims=[1, 2.5]: item 1 (2.5) must be an integer >= 1
 """
 
@@ -30,7 +31,7 @@ from typing import Any
 
 from omegaconf import DictConfig
 
-from csar_torchrl.training.config_rules import (
+from csar_torchrl.experiments.config_rules import (
     Bool,
     Choice,
     ConfigError,
@@ -67,6 +68,7 @@ _AGENT_RULES = {
     "storage": Choice("tensor", "memmap"),
     "reward_scale": Float(0, lo_open=True),
     "loss_function": Choice("smooth_l1", "l2", "l1"),
+    "augment": Bool(doc="random flips / quarter turns of replayed transitions"),
     "use_action_mask": Bool(),
     "act_in_eval_mode": Bool(),
     "precision": Choice("fp32", "bf16", "auto"),
@@ -102,8 +104,8 @@ _FRACTION = dict(lo=0, hi=1, lo_open=True)
 
 
 def _csar_schema() -> dict[str, Any]:
-    from csar_torchrl.training.experiment import RESET_MODES
-    from csar_torchrl.training.run_dir import LOGGER_BACKENDS
+    from csar_torchrl.experiments.experiment import RESET_MODES
+    from csar_torchrl.experiments.run_dir import LOGGER_BACKENDS
     from csar_torchrl.training.strategies import STRATEGIES, TOPOLOGIES
 
     return {
@@ -294,7 +296,7 @@ def validate_study_variants(
     Raises:
         ConfigError: naming the variant and the bad keys.
     """
-    from csar_torchrl.training.studies import compose_csar_config
+    from csar_torchrl.experiments.studies import compose_csar_config
 
     for label, extra in variants.items():
         for seed in seeds:

@@ -56,24 +56,24 @@ from csar_torchrl.consensus import (
     broadcast_json,
     init_consensus_process_group,
 )
-from csar_torchrl.training.checkpoint import save_checkpoint
-from csar_torchrl.training.csar import CSARLoop, derive_seed
-from csar_torchrl.training.experiment import (
+from csar_torchrl.experiments.experiment import (
     build_agents,
     ensure_pretrained,
     make_env,
     seed_everything,
 )
-from csar_torchrl.training.metrics import SuccessTracker, windowed_success
-from csar_torchrl.training.plotting import plot_run
-from csar_torchrl.training.run_checkpoint import RunCheckpointer
-from csar_torchrl.training.run_dir import (
+from csar_torchrl.experiments.plotting import plot_run
+from csar_torchrl.experiments.run_checkpoint import RunCheckpointer
+from csar_torchrl.experiments.run_dir import (
     RESUME_OPERATIONAL,
     RunLogger,
     prepare_run_dir,
     write_json,
     write_run_config,
 )
+from csar_torchrl.training.checkpoint import save_checkpoint
+from csar_torchrl.training.csar import CSARLoop, derive_seed
+from csar_torchrl.training.metrics import SuccessTracker, windowed_success
 from csar_torchrl.training.runner import (
     Disagreement,
     Runner,
@@ -280,9 +280,9 @@ class DistributedCSARRun:
         """Rank 0 picks (or finds, when resuming) the run folder; every rank gets its name.
 
         The folder is chosen as in the single-process recipes
-        (:func:`~csar_torchrl.training.run_dir.prepare_run_dir`: a folder holding another run
+        (:func:`~csar_torchrl.experiments.run_dir.prepare_run_dir`: a folder holding another run
         is refused unless resuming) and, on resume, the config is compared with the run's
-        ``config.yaml`` (:func:`~csar_torchrl.training.run_dir.write_run_config`): a changed
+        ``config.yaml`` (:func:`~csar_torchrl.experiments.run_dir.write_run_config`): a changed
         experiment is refused, naming the keys (``dist.*``, ``real_host`` and ``log_every`` may
         change).
         """

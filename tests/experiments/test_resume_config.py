@@ -12,9 +12,9 @@ import pytest
 import yaml
 from hydra import compose, initialize_config_dir
 
-from csar_torchrl.training import run_dir as run_dir_mod
-from csar_torchrl.training import run_experiment
-from csar_torchrl.training.run_dir import (
+from csar_torchrl.experiments import run_dir as run_dir_mod
+from csar_torchrl.experiments import run_experiment
+from csar_torchrl.experiments.run_dir import (
     ConfigChangedError,
     RunDirError,
     logger_from_config,

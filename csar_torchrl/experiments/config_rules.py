@@ -4,7 +4,7 @@ A schema maps dotted keys to rules (:class:`Int`, :class:`Float`, :class:`Bool`,
 :class:`Choice`, :class:`ListOf`) or to :class:`Kwargs` for a section of keyword arguments (its
 keys must be parameters of the class it builds); :func:`validate_config` reports every unknown
 key and bad value at once. The recipes' schemas are in
-:mod:`csar_torchrl.training.config_validation`.
+:mod:`csar_torchrl.experiments.config_validation`.
 
 Examples:
     >>> from omegaconf import OmegaConf
@@ -13,7 +13,7 @@ Examples:
     >>> validate_config(OmegaConf.create({"every": 0, "lr": 1e-3}), schema)
     Traceback (most recent call last):
     ...
-    csar_torchrl.training.config_rules.ConfigError: invalid config:
+    csar_torchrl.experiments.config_rules.ConfigError: invalid config:
       every=0: must be an integer >= 1 (checkpoint period, steps)
 """
 

@@ -11,18 +11,18 @@ from pathlib import Path
 import pytest
 import torch
 
+from csar_torchrl.experiments import RunCheckpointer
+from csar_torchrl.experiments.run_checkpoint import MANIFEST, CheckpointFallbackWarning
 from csar_torchrl.modules import SuctionNet
 from csar_torchrl.training import (
     CheckpointError,
     PixelDQNAgent,
-    RunCheckpointer,
     file_digests,
     load_agent_checkpoint,
     load_checkpoint,
     save_agent_checkpoint,
     save_checkpoint,
 )
-from csar_torchrl.training.run_checkpoint import MANIFEST, CheckpointFallbackWarning
 from tests.data.standin_env import CubeStandInEnv
 
 H = 8

@@ -27,10 +27,10 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from csar_torchrl.training.experiment import run_experiment
+from csar_torchrl.experiments.experiment import run_experiment
+from csar_torchrl.experiments.plotting import plot_seed_curves
+from csar_torchrl.experiments.run_dir import write_json
 from csar_torchrl.training.metrics import windowed_success
-from csar_torchrl.training.plotting import plot_seed_curves
-from csar_torchrl.training.run_dir import write_json
 
 __all__ = ["aggregate_runs", "compose_csar_config", "format_study", "machine_info", "run_study"]
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
-from csar_torchrl.training import run_experiment
-from csar_torchrl.training.config_validation import (
+from csar_torchrl.experiments import run_experiment
+from csar_torchrl.experiments.config_validation import (
     SCHEMAS,
     ConfigError,
     validate_recipe_config,
@@ -64,7 +64,7 @@ def test_several_errors_are_reported_together():
 
 
 def test_bad_config_fails_before_any_pretraining_or_run_folder(tmp_path, monkeypatch):
-    import csar_torchrl.training.experiment as experiment
+    import csar_torchrl.experiments.experiment as experiment
 
     def no_work(*args, **kwargs):
         raise AssertionError("work started before the config was validated")

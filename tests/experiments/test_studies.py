@@ -11,8 +11,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from csar_torchrl.training import RunCheckpointer, load_checkpoint
-from csar_torchrl.training.studies import aggregate_runs, compose_csar_config, run_study
+from csar_torchrl.experiments import RunCheckpointer
+from csar_torchrl.experiments.studies import aggregate_runs, compose_csar_config, run_study
+from csar_torchrl.training import load_checkpoint
 
 REPO = Path(__file__).resolve().parents[2]
 CSAR_CONFIG = REPO / "recipes" / "config" / "csar"

@@ -33,13 +33,9 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from csar_torchrl.modules import resolve_precision
-from csar_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
-from csar_torchrl.training.csar import CSARLoop, derive_seed
-from csar_torchrl.training.metrics import SuccessTracker
-from csar_torchrl.training.plotting import plot_run
-from csar_torchrl.training.run_checkpoint import RunCheckpointer
-from csar_torchrl.training.run_dir import (
+from csar_torchrl.experiments.plotting import plot_run
+from csar_torchrl.experiments.run_checkpoint import RunCheckpointer
+from csar_torchrl.experiments.run_dir import (
     has_checkpoint,
     logger_from_config,
     prepare_run_dir,
@@ -47,6 +43,10 @@ from csar_torchrl.training.run_dir import (
     write_json,
     write_run_config,
 )
+from csar_torchrl.modules import resolve_precision
+from csar_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
+from csar_torchrl.training.csar import CSARLoop, derive_seed
+from csar_torchrl.training.metrics import SuccessTracker
 from csar_torchrl.training.runner import (
     RESET_MODES,
     Disagreement,
@@ -363,19 +363,19 @@ def run_experiment(cfg: DictConfig, *, recipe: str = "csar") -> dict[str, Any]:
 
     ``cfg.pretrain.level: null`` skips pre-training (agents start from scratch); strategy
     ``sim_only`` runs pre-training itself as the run. Before any work the config is validated
-    (:mod:`~csar_torchrl.training.config_validation`), the run folder chosen (``run_dir``, else
+    (:mod:`~csar_torchrl.experiments.config_validation`), the run folder chosen (``run_dir``, else
     hydra's output folder, else ``<runs_root>/<recipe>/<timestamp>``) and, on resume, the config
     compared with the run's ``config.yaml`` (see
-    :func:`~csar_torchrl.training.run_dir.write_run_config`).
+    :func:`~csar_torchrl.experiments.run_dir.write_run_config`).
 
     Raises:
-        csar_torchrl.training.config_rules.ConfigError: a bad config value or an unknown key.
-        csar_torchrl.training.run_dir.RunDirError: ``run_dir`` holds another run and neither
+        csar_torchrl.experiments.config_rules.ConfigError: a bad config value or an unknown key.
+        csar_torchrl.experiments.run_dir.RunDirError: ``run_dir`` holds another run and neither
             resume nor overwrite is set.
-        csar_torchrl.training.run_dir.ConfigChangedError: resume with a changed config (not in
+        csar_torchrl.experiments.run_dir.ConfigChangedError: resume with a changed config (not in
             ``resume_allow_changes``).
     """
-    from csar_torchrl.training.config_validation import validate_recipe_config
+    from csar_torchrl.experiments.config_validation import validate_recipe_config
 
     validate_recipe_config("csar", cfg)
     torch.set_num_threads(int(cfg.num_threads))
