@@ -1,5 +1,6 @@
-"""Replay buffers for pixel-wise DQN transitions."""
+"""Replay buffers for pixel-wise DQN transitions, and their symmetry augmentation."""
 
+from csar_torchrl.data.augment import RandomD4, d4_transform
 from csar_torchrl.data.replay import (
     EMPTY_MARKER,
     TRANSITION_KEYS,
@@ -12,6 +13,8 @@ from csar_torchrl.data.replay import (
 )
 
 __all__ = [
+    "RandomD4",
+    "d4_transform",
     "EMPTY_MARKER",
     "TRANSITION_KEYS",
     "compact_transition",

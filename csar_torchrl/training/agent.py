@@ -24,6 +24,7 @@ from torchrl.data import Categorical
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from csar_torchrl.data import (
+    RandomD4,
     ReplayDumpError,
     compact_transition,
     dump_replay_atomic,
@@ -79,6 +80,9 @@ class PixelDQNAgent:
         reward_scale (float): rewards are multiplied by this in the loss (stored unscaled), e.g.
             1/2000 keeps the paper's 0..2000 rewards in the Huber loss's quadratic zone.
         loss_function (str): ``"smooth_l1"`` (Huber, paper), ``"l2"`` or ``"l1"``.
+        augment (bool): train on a random flip / quarter turn of every transition of the batch
+            (:class:`~csar_torchrl.data.RandomD4`; the Q-map is equivariant to the 8 symmetries
+            of the square heightmap). Draws from torch's global RNG (checkpointed).
         use_action_mask (bool): respect ``"action_mask"`` (bool ``[H*W]``) in greedy and random
             actions and in the target's max.
         act_in_eval_mode (bool): select actions with BatchNorm in eval mode (running statistics).
@@ -142,6 +146,7 @@ class PixelDQNAgent:
         storage_dir: str | os.PathLike | None = None,
         reward_scale: float = 1.0,
         loss_function: str = "smooth_l1",
+        augment: bool = False,
         use_action_mask: bool = False,
         act_in_eval_mode: bool = True,
         precision: str = "auto",
@@ -202,6 +207,13 @@ class PixelDQNAgent:
         )
         self.batch_size = int(batch_size)
         self.reward_scale = float(reward_scale)
+        side = int(round(int(action_spec.space.n) ** 0.5))
+        self._augment = None
+        if augment:
+            if side * side != int(action_spec.space.n):
+                raise ValueError(f"augment=True needs a square heightmap; the action spec has "
+                                 f"{int(action_spec.space.n)} pixels.")
+            self._augment = RandomD4(side, side)
         self.act_in_eval_mode = act_in_eval_mode
         self.step = 0
         self._newest_index: int | None = None
@@ -214,7 +226,8 @@ class PixelDQNAgent:
             target_update_interval=int(target_update_interval), tau=float(tau),
             replay_capacity=int(replay_capacity), batch_size=int(batch_size),
             prioritized=bool(prioritized), reward_scale=float(reward_scale),
-            loss_function=loss_function, use_action_mask=bool(use_action_mask),
+            loss_function=loss_function, augment=bool(augment),
+            use_action_mask=bool(use_action_mask),
             precision=self.precision,
         )
 
@@ -280,6 +293,8 @@ class PixelDQNAgent:
             parts.append(sample.select(*newest.keys(True, True)))
         batch = torch.cat(parts, 0) if len(parts) > 1 else newest
         batch = expand_transition(batch)
+        if self._augment is not None:
+            batch = self._augment(batch)
         if self.reward_scale != 1.0:
             batch["next", "reward"] = batch["next", "reward"].float() * self.reward_scale
         return batch
