@@ -30,15 +30,15 @@ import numpy as np
 import torch
 
 from csar_torchrl.experiments import write_json
-from csar_torchrl.experiments.studies import compose_csar_config, machine_info
-from csar_torchrl.training.evaluate import (
+from csar_torchrl.experiments.frozen_eval import (
     FrozenEvalHook,
     evaluate_cells,
     format_table,
     load_policy,
-    make_baselines,
     plot_eval_table,
 )
+from csar_torchrl.experiments.studies import compose_csar_config, machine_info
+from csar_torchrl.training.evaluate import make_baselines
 
 REPO = Path(__file__).resolve().parents[1]
 CSAR_CONFIG = REPO / "recipes" / "config" / "csar"
@@ -83,8 +83,8 @@ def train_run(args) -> None:
                     extra_summary={"pretrained": info}, eval_hook=hook)
     # the final frozen agents and the pre-trained start, on every cell
     from csar_torchrl.experiments import build_agents
+    from csar_torchrl.experiments.frozen_eval import make_eval_env
     from csar_torchrl.training import load_pretrained
-    from csar_torchrl.training.evaluate import make_eval_env
 
     env = make_eval_env(cfg, "real", "cubes")
     (pre,) = build_agents(cfg, env.action_spec, 1)

@@ -19,14 +19,14 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from csar_torchrl.experiments import write_json
-from csar_torchrl.experiments.studies import compose_csar_config, machine_info
-from csar_torchrl.training.evaluate import (
+from csar_torchrl.experiments.frozen_eval import (
     evaluate_cells,
     format_table,
     load_policy,
-    make_baselines,
     plot_eval_table,
 )
+from csar_torchrl.experiments.studies import compose_csar_config, machine_info
+from csar_torchrl.training.evaluate import make_baselines
 
 CSAR_CONFIG = Path(__file__).resolve().parent / "config" / "csar"
 

@@ -20,10 +20,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from csar_torchrl.experiments import build_agents, run_experiment, write_json
 from csar_torchrl.experiments.config_validation import validate_recipe_config
+from csar_torchrl.experiments.frozen_eval import load_final_agent_state
 from csar_torchrl.experiments.plotting import plot_bars
 from csar_torchrl.experiments.run_dir import has_checkpoint
 from csar_torchrl.experiments.studies import compose_csar_config, machine_info
-from csar_torchrl.training.evaluate import evaluate_greedy, load_final_agent_state
+from csar_torchrl.training.evaluate import evaluate_greedy
 
 CSAR_CONFIG = Path(__file__).resolve().parent / "config" / "csar"
 

@@ -148,7 +148,7 @@ def _csar_schema() -> dict[str, Any]:
         "callbacks": ListOf(_HydraNode(), doc="runner ops, see csar_torchrl.training.runner"),
         "overwrite": Bool(doc="start over in a run_dir that holds a run"),
         "progress": Bool(),
-        # frozen greedy evaluation during training (training/evaluate.py, docs/evaluation.md)
+        # frozen greedy evaluation during training (experiments/frozen_eval.py, docs/evaluation.md)
         "frozen_eval.every": Int(0, doc="evaluation period, steps (0: off)"),
         "frozen_eval.robots": ListOf(Str()),
         "frozen_eval.cells": ListOf(Choice("sim", "real")),

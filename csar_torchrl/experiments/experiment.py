@@ -195,8 +195,9 @@ def train(
         extra_summary: merged into the summary (e.g. the pre-trained level used).
         eval_hook: called as ``eval_hook(step=, loop=, tracker=)`` after every iteration; the
             scalars it returns are logged (e.g. a
-            :class:`~csar_torchrl.training.evaluate.FrozenEvalHook`: frozen greedy evaluation at
-            checkpoints); its ``summary()`` goes into the run summary as ``frozen_eval``.
+            :class:`~csar_torchrl.experiments.frozen_eval.FrozenEvalHook`: frozen greedy
+            evaluation at checkpoints); its ``summary()`` goes into the run summary as
+            ``frozen_eval``.
     """
     t0 = time.time()
     run_dir = Path(run_dir)
@@ -247,7 +248,7 @@ def train(
     if mixer is not None:
         runner.register_op("step_log", Disagreement(
             mixer, every=int(cfg.metrics.get("disagreement_every", 10))))
-    if eval_hook is not None:  # frozen greedy evaluation at its steps (training/evaluate.py)
+    if eval_hook is not None:  # frozen greedy evaluation at its steps (experiments/frozen_eval.py)
         runner.register_op("step_log", _eval_op(eval_hook))
     if cfg.get("progress", True):
         runner.register_op("post_step", ProgressBar(total=total_steps, initial=start,

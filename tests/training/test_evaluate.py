@@ -13,20 +13,22 @@ from tensordict import TensorDict
 
 from csar_torchrl.envs import SimUR5Env
 from csar_torchrl.experiments import train
+from csar_torchrl.experiments.frozen_eval import (
+    FrozenEvalHook,
+    evaluate_cells,
+    format_table,
+    load_policy,
+)
 from csar_torchrl.experiments.studies import compose_csar_config
 from csar_torchrl.modules import DepthHeuristicPolicy, SuctionNet
 from csar_torchrl.training import PixelDQNAgent, derive_seed, save_checkpoint
 from csar_torchrl.training.evaluate import (
     HELDOUT_SEED_BASE,
-    FrozenEvalHook,
     GroundTruthOracle,
-    evaluate_cells,
     evaluate_greedy,
     evaluate_policy,
-    format_table,
     heldout_scene_seeds,
     is_heldout_seed,
-    load_policy,
     make_baselines,
     wilson_interval,
 )

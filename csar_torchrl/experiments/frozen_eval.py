@@ -1,0 +1,397 @@
+"""Frozen evaluation of runs: run folders, a config's eval cells, tables, plots, the training hook.
+
+The application side of :mod:`csar_torchrl.training.evaluate` (which holds the held-out seeds,
+the Wilson interval, :func:`~csar_torchrl.training.evaluate.evaluate_policy` and the baselines,
+and reads no run folder or config):
+
+* :func:`load_policy` turns a run folder (``config.yaml`` + ``final.pt`` or a checkpoint) into
+  the deployed greedy actor; :func:`load_final_agent_state` reads one agent's final state.
+* :func:`evaluate_cells` evaluates policies on every cell ``(robot, object_set)`` of a recipe
+  config (:func:`make_eval_env`) on the same held-out scenes; :func:`format_table` and
+  :func:`plot_eval_table` report them.
+* :class:`FrozenEvalHook` evaluates the agents at checkpoints during training
+  (``train(..., eval_hook=...)``, built from a config by :func:`make_eval_hook`).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import RandomPolicy
+
+from csar_torchrl.experiments.run_dir import write_json
+from csar_torchrl.training.checkpoint import CheckpointError, load_checkpoint
+from csar_torchrl.training.evaluate import HELDOUT_SEED_BASE, evaluate_policy
+
+__all__ = [
+    "FrozenEvalHook",
+    "evaluate_cells",
+    "format_table",
+    "load_final_agent_state",
+    "load_policy",
+    "make_eval_env",
+    "make_eval_hook",
+    "plot_eval_table",
+    "steps_to_frozen_threshold",
+]
+
+
+# ----------------------------------------------------------------------------- runs
+def _run_config(run_dir: Path):
+    from omegaconf import OmegaConf
+
+    path = run_dir / "config.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{run_dir} has no config.yaml; pass a run folder written by a csar_torchrl recipe "
+            "(runs/<recipe>/<timestamp>/)."
+        )
+    return OmegaConf.load(path)
+
+
+def load_final_agent_state(run_dir: str | os.PathLike, robot: str = "real") -> dict[str, Any]:
+    """The final state of the agent that drove ``robot`` in a finished run (``final.pt``)."""
+    path = Path(run_dir) / "final.pt"
+    state = load_checkpoint(path)
+    if robot not in state["names"]:
+        raise ValueError(f"run {run_dir} has robots {state['names']}, no {robot!r}; pass a run "
+                         "of strategy sim_and_real / sim_to_real / shared_replay.")
+    return state["agents"][state["agent_of_env"][state["names"].index(robot)]]
+
+
+def _agent_state(run_dir: Path, cfg, robot: str, step: int | None) -> dict[str, Any]:
+    if step is None:
+        return load_final_agent_state(run_dir, robot)
+    from csar_torchrl.training.strategies import robot_layout
+
+    folder = run_dir / "checkpoints" / f"step_{int(step):06d}"
+    state = load_checkpoint(folder / "state.pt")
+    layout = robot_layout(str(cfg.strategy), int(cfg.num_sim))
+    if robot not in layout.names:
+        raise ValueError(f"run {run_dir} has robots {list(layout.names)}, no {robot!r}.")
+    return state["loop"]["agents"][layout.agent_of_env[layout.names.index(robot)]]
+
+
+def load_policy(
+    run_dir: str | os.PathLike, robot: str = "real", *, step: int | None = None,
+    device: str | torch.device = "cpu",
+) -> TensorDictModuleBase:
+    """The deployed greedy policy of ``robot`` in a run folder (a TorchRL ``QValueActor``).
+
+    The net is built from the run's ``config.yaml`` (``net`` section) and loaded from
+    ``final.pt`` (or ``checkpoints/step_<step>/state.pt``) with ``torch.load(weights_only=True)``;
+    the actor is in eval mode (BatchNorm running statistics) and writes ``"action"`` for a
+    TensorDict of heightmaps, on the sim or on a robot.
+
+    Raises:
+        CheckpointError: the checkpoint is missing, corrupted or does not fit the config.
+
+    Examples:
+        >>> # actor = load_policy("runs/csar/2026-01-01_12-00-00", "real")
+        >>> # td = actor(env.reset()); env.step(td)
+    """
+    from hydra.utils import instantiate
+
+    from csar_torchrl.modules import make_q_actor
+
+    run_dir = Path(run_dir)
+    cfg = _run_config(run_dir)
+    state = _agent_state(run_dir, cfg, robot, step)
+    net = instantiate(cfg.net)
+    try:
+        net.load_state_dict(state["net"])
+    except (RuntimeError, KeyError) as err:
+        raise CheckpointError(
+            f"the checkpoint of {robot!r} in {run_dir} does not fit the run's net config "
+            f"({str(err).splitlines()[0]}); was config.yaml edited after training?"
+        ) from err
+    net = net.to(device).eval()
+    from torchrl.data import Categorical
+
+    n = int(state["config"]["num_actions"])
+    actor = make_q_actor(net, action_spec=Categorical(n, device=device),
+                         use_action_mask=bool(state["config"].get("use_action_mask", False)))
+    return actor.eval()
+
+
+def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_BASE):
+    """The eval env of a cell: the run's ``env.sim`` / ``env.real`` with ``object_set``."""
+    from omegaconf import OmegaConf
+
+    from csar_torchrl.experiments.experiment import make_env
+
+    kind = "real" if robot == "real" else "sim"
+    if kind not in cfg.env:
+        raise ValueError(f"the config has no env.{kind} section; cells are 'sim' or 'real'.")
+    return make_env(OmegaConf.merge(cfg.env[kind], {"object_set": object_set}), seed)
+
+
+def evaluate_cells(
+    policies: Mapping[str, Any],
+    cfg,
+    *,
+    robots: Sequence[str] = ("sim", "real"),
+    object_sets: Sequence[str] = ("cubes", "cylinders", "novel"),
+    num_scenes: int = 20,
+    picks_per_scene: int = 5,
+    seed_stream: int = 0,
+    ground_truth: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """Every policy on every cell ``(robot, object_set)``, on the same held-out scenes.
+
+    Args:
+        policies: name -> policy, or name -> factory ``env -> policy`` (a callable that is not
+            a policy: a class or function whose first parameter is the env, e.g. the entries of
+            :func:`make_baselines`).
+        cfg: a recipe config with ``env.sim`` / ``env.real`` sections.
+
+    Returns:
+        ``results[policy][f"{robot}/{object_set}"]`` = :meth:`EvalResult.summary`.
+    """
+    out: dict[str, dict[str, dict[str, Any]]] = {name: {} for name in policies}
+    for robot in robots:
+        for object_set in object_sets:
+            cell = f"{robot}/{object_set}"
+            env = make_eval_env(cfg, robot, object_set)
+            try:
+                for name, pol in policies.items():
+                    policy = pol(env) if _is_factory(pol) else pol
+                    res = evaluate_policy(policy, env, num_scenes=num_scenes,
+                                          picks_per_scene=picks_per_scene,
+                                          seed_stream=seed_stream, ground_truth=ground_truth)
+                    out[name][cell] = res.summary()
+                    if progress is not None:
+                        s = out[name][cell]
+                        progress(f"{name:<12} {cell:<16} {s['success']:.2f} "
+                                 f"[{s['wilson95'][0]:.2f}, {s['wilson95'][1]:.2f}] "
+                                 f"retry {s['retry_rate']:.2f}")
+            finally:
+                env.close()
+    return out
+
+
+def _is_factory(obj: Any) -> bool:
+    """Baseline factories are classes/functions of the env, not TensorDict policies."""
+    return (isinstance(obj, type) and issubclass(obj, TensorDictModuleBase)) or (
+        callable(obj) and not isinstance(obj, (torch.nn.Module, RandomPolicy))
+        and not hasattr(obj, "act"))
+
+
+def format_table(results: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> str:
+    """A markdown table: one row per policy, one column per cell, ``rate [Wilson 95 %]``."""
+    cells = list(dict.fromkeys(c for row in results.values() for c in row))
+    lines = ["| policy | " + " | ".join(cells) + " |", "|---" * (len(cells) + 1) + "|"]
+    for name, row in results.items():
+        vals = []
+        for c in cells:
+            s = row.get(c)
+            vals.append("" if s is None else
+                        f"{s['success']:.2f} [{s['wilson95'][0]:.2f}, {s['wilson95'][1]:.2f}]")
+        lines.append(f"| {name} | " + " | ".join(vals) + " |")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- training hook
+def steps_to_frozen_threshold(history: Sequence[Mapping[str, Any]], cell: str, *,
+                              threshold: float = 0.8) -> int | None:
+    """First evaluated step whose frozen success on ``cell`` reaches ``threshold``.
+
+    Examples:
+        >>> h = [{"step": 50, "cells": {"real/cubes": {"success": 0.6}}},
+        ...      {"step": 100, "cells": {"real/cubes": {"success": 0.85}}}]
+        >>> steps_to_frozen_threshold(h, "real/cubes")
+        100
+    """
+    for entry in history:
+        s = entry["cells"].get(cell)
+        if s is not None and s["success"] >= threshold - 1e-12:
+            return int(entry["step"])
+    return None
+
+
+class FrozenEvalHook:
+    """Frozen greedy evaluation of training agents every ``every`` steps (and at the end).
+
+    ``train(..., eval_hook=hook)`` calls ``hook(step=..., loop=..., tracker=...)`` after every
+    iteration; at evaluation steps the agent of each robot in ``robots`` picks greedily on the
+    held-out scenes of every cell of ``object_sets`` (the same scenes at every step), the global
+    RNG states are restored afterwards (training is unchanged by evaluating), and scalars
+    ``frozen/<robot>/<cell>/success`` are returned for the run's logger. ``run_dir`` then holds
+    ``frozen_eval.json`` (every evaluation, the online windowed success at the same steps,
+    "steps until the frozen policy reaches the threshold") and ``plots/frozen_vs_online.png``.
+
+    Args:
+        cfg: the run config (``env`` sections; ``metrics.threshold``).
+
+    Keyword Args:
+        run_dir: the run folder.
+        every: evaluation period in training steps.
+        total_steps: the run's last step (always evaluated).
+        robots: robots whose agents are evaluated (``"real"``, ``"sim0"``, ...).
+        cells: ``"real"`` and/or ``"sim"`` (the env kinds evaluated on).
+        object_sets: object sets of the eval cells.
+        num_scenes, picks_per_scene, seed_stream: as in :func:`evaluate_policy`.
+    """
+
+    def __init__(self, cfg, *, run_dir: str | os.PathLike, every: int, total_steps: int,
+                 robots: Sequence[str] = ("real",), cells: Sequence[str] = ("real",),
+                 object_sets: Sequence[str] = ("cubes",), num_scenes: int = 20,
+                 picks_per_scene: int = 5, seed_stream: int = 0) -> None:
+        if int(every) < 1:
+            raise ValueError(f"frozen evaluation period must be >= 1 step, got {every}.")
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        self.every, self.total_steps = int(every), int(total_steps)
+        self.robots, self.cells = list(robots), list(cells)
+        self.object_sets = list(object_sets)
+        self.num_scenes, self.picks_per_scene = int(num_scenes), int(picks_per_scene)
+        self.seed_stream = int(seed_stream)
+        self.threshold = float(cfg.metrics.threshold) if "metrics" in cfg else 0.8
+        self.history: dict[str, list[dict[str, Any]]] = {r: [] for r in self.robots}
+        self._envs: dict[str, Any] = {}
+        old = self.run_dir / "frozen_eval.json"
+        if old.is_file():  # a resumed run: keep the evaluations before the resume point
+            import json
+
+            prev = json.loads(old.read_text()).get("history", {})
+            self.history.update({r: list(prev.get(r, [])) for r in self.robots})
+
+    def _env(self, cell: str):
+        if cell not in self._envs:
+            robot, object_set = cell.split("/")
+            self._envs[cell] = make_eval_env(self.cfg, robot, object_set)
+        return self._envs[cell]
+
+    def __call__(self, *, step: int, loop: Any, tracker: Any) -> dict[str, float]:
+        if step % self.every and step != self.total_steps:
+            return {}
+        from csar_torchrl.training.checkpoint import capture_rng_state, restore_rng_state
+
+        rng = capture_rng_state()
+        scalars: dict[str, float] = {}
+        try:
+            for robot in self.robots:
+                if robot not in loop.names:
+                    raise ValueError(f"frozen_eval.robots has {robot!r}; this run has robots "
+                                     f"{loop.names}.")
+                agent = loop.agents[loop.agent_of_env[loop.names.index(robot)]]
+                entry: dict[str, Any] = {"step": int(step), "online": tracker.rate(robot),
+                                         "cells": {}}
+                self.history[robot] = [e for e in self.history[robot] if e["step"] < step]
+                for kind in self.cells:
+                    for object_set in self.object_sets:
+                        cell = f"{kind}/{object_set}"
+                        res = evaluate_policy(agent, self._env(cell), num_scenes=self.num_scenes,
+                                              picks_per_scene=self.picks_per_scene,
+                                              seed_stream=self.seed_stream)
+                        entry["cells"][cell] = res.summary()
+                        scalars[f"frozen/{robot}/{cell}/success"] = res.success_rate
+                self.history[robot].append(entry)
+        finally:
+            restore_rng_state(rng)
+        self._write(tracker)
+        if step == self.total_steps:
+            self.close()
+        return scalars
+
+    def summary(self) -> dict[str, Any]:
+        """Steps until each robot's frozen policy reaches the threshold, per cell; last rates."""
+        out: dict[str, Any] = {"every": self.every, "threshold": self.threshold,
+                               "num_picks": self.num_scenes * self.picks_per_scene,
+                               "steps_to_threshold": {}, "final": {}}
+        for robot, hist in self.history.items():
+            cells = list(hist[-1]["cells"]) if hist else []
+            out["steps_to_threshold"][robot] = {
+                c: steps_to_frozen_threshold(hist, c, threshold=self.threshold) for c in cells}
+            out["final"][robot] = {c: hist[-1]["cells"][c]["success"] for c in cells}
+        return out
+
+    def _write(self, tracker: Any) -> None:
+        write_json(self.run_dir / "frozen_eval.json",
+                   {**self.summary(), "history": self.history})
+        _plot_frozen_vs_online(self.history, {r: tracker.curve(r) for r in self.robots},
+                               self.run_dir / "plots" / "frozen_vs_online.png",
+                               threshold=self.threshold)
+
+    def close(self) -> None:
+        for env in self._envs.values():
+            env.close()
+        self._envs = {}
+
+
+def make_eval_hook(cfg, run_dir: str | os.PathLike) -> FrozenEvalHook | None:
+    """The :class:`FrozenEvalHook` of a recipe config's ``frozen_eval`` section, or ``None``
+    when the section is missing or ``frozen_eval.every`` is 0 (off)."""
+    fe = cfg.get("frozen_eval") if hasattr(cfg, "get") else None
+    if not fe or not int(fe.get("every", 0)):
+        return None
+    return FrozenEvalHook(
+        cfg, run_dir=run_dir, every=int(fe.every), total_steps=int(cfg.total_steps),
+        robots=list(fe.get("robots", ["real"])), cells=list(fe.get("cells", ["real"])),
+        object_sets=list(fe.get("object_sets", ["cubes", "cylinders", "novel"])),
+        num_scenes=int(fe.get("num_scenes", 20)), picks_per_scene=int(fe.get("picks_per_scene", 5)),
+        seed_stream=int(fe.get("seed_stream", 0)))
+
+
+def plot_eval_table(table: Mapping[str, Mapping[str, Mapping[str, Any]]],
+                    path: str | os.PathLike, *, threshold: float = 0.8) -> Path:
+    """Grouped bars of :func:`evaluate_cells`' results (one group per cell) with Wilson bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cells = list(dict.fromkeys(c for row in table.values() for c in row))
+    names = list(table)
+    fig, ax = plt.subplots(figsize=(max(8, 1.6 * len(cells)), 4.4), dpi=110)
+    width = 0.8 / max(len(names), 1)
+    for k, name in enumerate(names):
+        rate = np.array([table[name].get(c, {}).get("success", np.nan) for c in cells])
+        ci = np.array([table[name].get(c, {}).get("wilson95", [np.nan, np.nan]) for c in cells])
+        x = np.arange(len(cells)) + (k - (len(names) - 1) / 2) * width
+        ax.bar(x, rate, width, yerr=[rate - ci[:, 0], ci[:, 1] - rate], capsize=2, label=name)
+    ax.axhline(threshold, color="k", ls="--", lw=0.8)
+    ax.set_xticks(np.arange(len(cells)), cells)
+    ax.set(ylabel="frozen greedy success (Wilson 95 %)", ylim=(0, 1.05))
+    ax.legend(fontsize=6, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.1))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _plot_frozen_vs_online(history, curves, path: Path, *, threshold: float) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(history), figsize=(6 * len(history), 3.6), dpi=110,
+                             squeeze=False)
+    for ax, (robot, hist) in zip(axes[0], history.items(), strict=True):
+        y = np.asarray(curves[robot], dtype=float)
+        ax.plot(np.arange(1, y.size + 1), y, color="0.5", lw=1.2, label="online windowed")
+        cells = list(hist[-1]["cells"]) if hist else []
+        for cell in cells:
+            steps = [e["step"] for e in hist]
+            rate = np.array([e["cells"][cell]["success"] for e in hist])
+            ci = np.array([e["cells"][cell]["wilson95"] for e in hist])
+            ax.errorbar(steps, rate, yerr=[rate - ci[:, 0], ci[:, 1] - rate], marker="o",
+                        capsize=3, label=f"frozen greedy {cell}")
+        ax.axhline(threshold, color="k", ls="--", lw=0.8)
+        ax.set(title=robot, xlabel="training step", ylabel="suction success", ylim=(-0.02, 1.02))
+        ax.legend(fontsize=7, loc="lower right")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
