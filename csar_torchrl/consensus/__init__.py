@@ -3,21 +3,21 @@
 Imports only torch, tensordict and torchrl; knows nothing of envs, modules or training.
 """
 
-from .distributed import (
+from .collectives import all_gather_bytes, all_gather_json, broadcast_bytes, broadcast_json
+from .distributed import DistributedConsensusMixer
+from .functional import consensus_step, mixing_matrix_power
+from .graph import WEIGHT_RULES
+from .hooks import ConsensusHook
+from .mixer import ConsensusMixer
+from .process_group import (
     DEFAULT_TIMEOUT_S,
     ConsensusPeerError,
-    DistributedConsensusMixer,
-    all_gather_bytes,
-    all_gather_json,
-    broadcast_bytes,
-    broadcast_json,
     init_consensus_process_group,
     listening_addresses,
 )
-from .hooks import ConsensusHook
-from .mixer import ConsensusMixer, consensus_step, mixing_matrix_power
 from .schedule import MixSchedule
-from .topology import WEIGHT_RULES, Topology, TopologySchedule
+from .topology import Topology
+from .topology_schedule import TopologySchedule
 
 __all__ = [
     "DEFAULT_TIMEOUT_S",

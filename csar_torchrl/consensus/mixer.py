@@ -8,121 +8,33 @@ of an agent's storage -- the Parameter objects an optimizer holds, the BatchNorm
 stock TorchRL ``DQNLoss`` keeps in its own ``value_network_params``, a target updater, a
 collector's policy -- reads the mixed values, whether it was built before or after the mixer.
 
-:func:`consensus_step` is the same transform, functional, on a stacked parameter TensorDict.
+:func:`~csar_torchrl.consensus.functional.consensus_step` is the same transform, functional, on
+a stacked parameter TensorDict; the checks on the M agents are
+:mod:`csar_torchrl.consensus.agents`. (About 400 lines, 120 of them docstrings: the class's
+runnable Example and the contracts of :meth:`ConsensusMixer.verify` and the CTA gradient checks.)
 """
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
+from . import agents as _agents
 from .aliases import diverged_copies
+from .functional import mixing_matrix_power
 from .layout import ParameterLayout, named_module_tensors
-from .topology import Topology, TopologySchedule
+from .topology import Topology
+from .topology_schedule import TopologySchedule
 
 if TYPE_CHECKING:
     from tensordict import TensorDict, TensorDictBase
 
-__all__ = ["ConsensusMixer", "consensus_step", "mixing_matrix_power"]
+__all__ = ["ConsensusMixer"]
 
 _DEFAULT_BLOCK_BYTES = 1 << 20  # [M, L] scratch per block: in+out blocks stay in a 2 MiB L2
-
-
-def _is_tensordict(x) -> bool:
-    # tensordict is imported lazily (a process that only mixes modules, e.g. a distributed
-    # worker, never pays for it); an object can only be a TensorDict once tensordict is loaded.
-    td = sys.modules.get("tensordict")
-    return td is not None and isinstance(x, td.TensorDictBase)
-
-
-def mixing_matrix_power(topology_or_w, steps: int = 1) -> torch.Tensor:
-    """``W ** steps`` in float64 from a :class:`Topology` or an M x M matrix.
-
-    Examples:
-        >>> from csar_torchrl.consensus import Topology, mixing_matrix_power
-        >>> mixing_matrix_power(Topology.line(2), 2)
-        tensor([[0.5000, 0.5000],
-                [0.5000, 0.5000]], dtype=torch.float64)
-    """
-    if isinstance(topology_or_w, Topology):
-        w = topology_or_w.mixing_matrix
-    else:
-        w = torch.as_tensor(topology_or_w).detach().to("cpu", torch.float64)
-        if w.ndim != 2 or w.shape[0] != w.shape[1]:
-            raise ValueError(
-                f"mixing matrix must be M x M, got shape {tuple(w.shape)}. Fix: pass "
-                "Topology(...).mixing_matrix or a Topology."
-            )
-    if not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"steps must be an int >= 1, got {steps!r}.")
-    return torch.linalg.matrix_power(w, steps)
-
-
-def consensus_step(
-    params: TensorDictBase | torch.Tensor,
-    W: Topology | torch.Tensor,
-    *,
-    steps: int = 1,
-    inplace: bool = False,
-) -> TensorDictBase | torch.Tensor:
-    """Functional consensus transform: ``psi_m <- sum_k W_mk psi_k`` on every leaf.
-
-    Args:
-        params (TensorDictBase or Tensor): stacked parameters with leading dim M, e.g.
-            ``TensorDict.from_modules(*agents)``. Integer and bool leaves are returned
-            unchanged.
-        W (Topology or Tensor): the mixing matrix ``I - L`` (M x M) or a :class:`Topology`.
-
-    Keyword Args:
-        steps (int): apply ``W`` this many times (as ``W ** steps``). Default 1.
-        inplace (bool): write the result into ``params`` (under ``no_grad``) instead of returning
-            a new TensorDict. Default ``False`` (out of place, differentiable).
-
-    Returns:
-        The mixed parameters (``params`` itself when ``inplace``).
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> from csar_torchrl.consensus import Topology, consensus_step
-        >>> psi = TensorDict({"w": torch.tensor([[0.0], [3.0]])}, batch_size=[2])
-        >>> consensus_step(psi, Topology.complete(2))["w"].flatten().tolist()
-        [1.5, 1.5]
-    """
-    wk = mixing_matrix_power(W, steps)
-    m = wk.shape[0]
-
-    def _mix(x: torch.Tensor) -> torch.Tensor:
-        if not (x.is_floating_point() or x.is_complex()):
-            return x
-        if x.shape[:1] != (m,):
-            raise ValueError(
-                f"leaf of shape {tuple(x.shape)} has no leading agent dim of size M={m}. Fix: "
-                "stack the agents' parameters first, e.g. TensorDict.from_modules(*modules)."
-            )
-        w = wk.to(device=x.device, dtype=x.dtype)
-        out = (w @ x.reshape(m, -1)).view_as(x)
-        if inplace:
-            with torch.no_grad():
-                x.copy_(out)
-            return x
-        return out
-
-    if isinstance(params, torch.Tensor):
-        return _mix(params)
-    if inplace:
-        for key in params.keys(include_nested=True, leaves_only=True):
-            _mix(params.get(key))
-        return params
-    return params.apply(_mix)
-
-
-def _describe(t: torch.Tensor) -> str:
-    return f"shape={tuple(t.shape)}, dtype={t.dtype}, device={t.device}"
 
 
 class ConsensusMixer:
@@ -207,7 +119,7 @@ class ConsensusMixer:
         self._scratch: dict = {}
         self._grad_hooks: list = []
         self._fresh: list[bool] = []
-        self._stacked = _is_tensordict(modules_or_stacked_params)
+        self._stacked = _agents.is_tensordict(modules_or_stacked_params)
         if self._stacked:
             self._td = modules_or_stacked_params
             self._modules: list[nn.Module] = []
@@ -233,45 +145,11 @@ class ConsensusMixer:
         return self._m
 
     def _bind_modules(self, modules: list[nn.Module]) -> int:
-        if not modules:
-            raise ValueError("no modules given. Fix: pass the M agents' modules (M >= 1).")
-        for i, mod in enumerate(modules):
-            if not isinstance(mod, nn.Module):
-                raise ValueError(
-                    f"agent {i} is a {type(mod).__name__}, not an nn.Module. Fix: pass the "
-                    "agents' networks, or one stacked TensorDict."
-                )
+        _agents.check_modules(modules)
         self._m = m = len(modules)
         per_agent = [self._named(mod) for mod in modules]
+        _agents.check_agent_tensors(per_agent)
         ref = per_agent[0]
-        for i in range(1, m):
-            if list(per_agent[i]) != list(ref):
-                missing = sorted(set(ref) - set(per_agent[i]))
-                extra = sorted(set(per_agent[i]) - set(ref))
-                raise ValueError(
-                    f"agent {i} has a different parameter structure from agent 0 (missing "
-                    f"{missing[:5]}, extra {extra[:5]}). Fix: consensus needs M copies of the "
-                    "same architecture; build every agent from the same constructor and config."
-                )
-            for name, t0 in ref.items():
-                ti = per_agent[i][name]
-                if t0.shape != ti.shape or t0.dtype != ti.dtype or t0.device != ti.device:
-                    raise ValueError(
-                        f"agent {i} tensor {name!r} ({_describe(ti)}) differs from agent 0 "
-                        f"({_describe(t0)}). Fix: same architecture, dtype and device for all "
-                        "agents (for agents on different machines or devices use "
-                        "DistributedConsensusMixer)."
-                    )
-        seen: dict[int, int] = {}
-        for i, named in enumerate(per_agent):
-            for name, t in named.items():
-                key = t.data_ptr() if t.numel() else id(t)
-                if key in seen and seen[key] != i:
-                    raise ValueError(
-                        f"agents {seen[key]} and {i} share the storage of {name!r}. Fix: every "
-                        "agent needs its own copy (copy.deepcopy(net))."
-                    )
-                seen[key] = i
         self._layout = self._make_layout(list(ref), ref, stacked=False)
         return m
 
@@ -284,31 +162,13 @@ class ConsensusMixer:
                                block_numel=self._block_numel(size))
 
     def _td_named(self) -> dict[str, torch.Tensor]:
-        td = self._td
-        out = {}
-        for k in td.keys(include_nested=True, leaves_only=True):
-            out[".".join(k) if isinstance(k, tuple) else k] = td.get(k)
-        return out
+        return _agents.stacked_tensors(self._td)
 
     def _bind_tensordict(self, td: TensorDictBase) -> int:
-        from tensordict import LazyStackedTensorDict
-
-        if isinstance(td, LazyStackedTensorDict):
-            raise ValueError(
-                "got a lazily stacked TensorDict, whose leaves are not stacked tensors. Fix: "
-                "use a dense stack, e.g. TensorDict.from_modules(*modules, as_module=True) "
-                "(lazy_stack=False) or torch.stack(tds).contiguous()."
-            )
-        if td.batch_dims < 1:
-            raise ValueError(
-                "stacked params need a leading batch dim M (one row per agent). Fix: "
-                "TensorDict.from_modules(*modules) gives batch_size [M]."
-            )
+        _agents.check_stacked(td)
         self._m = td.batch_size[0]
         leaves = self._td_named()
-        any_param = any(isinstance(x, nn.Parameter) for x in leaves.values())
-        names = [k for k, x in leaves.items() if x.is_floating_point()
-                 and (isinstance(x, nn.Parameter) or not any_param or self.include_buffers)]
+        names = _agents.stacked_mixed_names(leaves, include_buffers=self.include_buffers)
         self._layout = self._make_layout(names, {k: leaves[k] for k in names}, stacked=True)
         return self._m
 

@@ -11,63 +11,21 @@ of ``W - 11^T / M`` (the *convergence factor*) is below one. That needs a connec
 weights that are not too large: a 4-ring with all weights 0.5 has the eigenvalue -1 and
 oscillates forever. Metropolis-Hastings weights ``a_mk = 1 / (1 + max(d_m, d_k))`` are valid on
 every connected graph and are the default of all factories here.
+
+This module builds the graphs (:class:`Topology` and its factories); the maths on ``A`` (weight
+rules, checks, ``L``, ``W``, components, stability) is :mod:`csar_torchrl.consensus.graph`, a
+time-varying graph :class:`~csar_torchrl.consensus.topology_schedule.TopologySchedule`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 
 import torch
 
-__all__ = ["Topology", "TopologySchedule", "WEIGHT_RULES"]
+from . import graph as _graph
 
-WEIGHT_RULES = ("metropolis", "max_degree", "constant")
-
-_STABILITY_TOL = 1e-9
-
-
-def _as_matrix(adjacency) -> torch.Tensor:
-    a = torch.as_tensor(adjacency, dtype=torch.float64).detach().clone().cpu()
-    if a.ndim != 2 or a.shape[0] != a.shape[1]:
-        raise ValueError(
-            f"adjacency must be a square M x M matrix, got shape {tuple(a.shape)}. "
-            "Fix: pass one row and one column per agent, e.g. Topology(torch.ones(4, 4) - "
-            "torch.eye(4)) or use a factory such as Topology.ring(4)."
-        )
-    if a.shape[0] < 1:
-        raise ValueError("adjacency is empty. Fix: pass at least one agent (a 1 x 1 zero matrix).")
-    return a
-
-
-def _apply_rule(graph: torch.Tensor, weights: str, epsilon: float | None) -> torch.Tensor:
-    """Weighted adjacency from a 0/1 graph according to a weight rule."""
-    graph = (graph > 0).to(torch.float64)
-    graph.fill_diagonal_(0.0)
-    deg = graph.sum(1)
-    if weights == "metropolis":
-        # a_mk = 1 / (1 + max(d_m, d_k)) on every edge.
-        w = 1.0 / (1.0 + torch.maximum(deg[:, None], deg[None, :]))
-    elif weights == "max_degree":
-        # a_mk = 1 / (1 + d_max) on every edge.
-        w = torch.full_like(graph, 1.0 / (1.0 + float(deg.max()) if deg.numel() else 1.0))
-    elif weights == "constant":
-        if epsilon is None:
-            raise ValueError(
-                "weights='constant' needs epsilon (the weight of every edge). Fix: pass "
-                "epsilon=0.2, say, with epsilon < 1 / max_degree, or use weights='metropolis'."
-            )
-        if not (float(epsilon) > 0):
-            raise ValueError(
-                f"epsilon must be > 0, got {epsilon}. Fix: pass a small positive edge weight "
-                "(epsilon < 1 / max_degree is always safe)."
-            )
-        w = torch.full_like(graph, float(epsilon))
-    else:
-        raise ValueError(
-            f"unknown weight rule {weights!r}. Fix: use one of {WEIGHT_RULES} "
-            "('metropolis' is valid on every connected graph)."
-        )
-    return graph * w
+__all__ = ["Topology"]
 
 
 class Topology:
@@ -84,7 +42,8 @@ class Topology:
             ``W`` must converge to the average (convergence factor < 1); a clear ``ValueError``
             says how to fix it otherwise. Set ``False`` for deliberately non-mixing graphs, e.g.
             :meth:`empty` for independent learners or the members of a time-varying
-            :class:`TopologySchedule` whose union is connected.
+            :class:`~csar_torchrl.consensus.topology_schedule.TopologySchedule` whose union is
+            connected.
 
     Raises:
         ValueError: if the matrix is not square, not symmetric, has negative, NaN or infinite
@@ -104,56 +63,11 @@ class Topology:
     """
 
     def __init__(self, adjacency, *, check_convergence: bool = True) -> None:
-        a = _as_matrix(adjacency)
-        if not torch.isfinite(a).all():
-            bad = torch.nonzero(~torch.isfinite(a))[0].tolist()
-            raise ValueError(
-                f"adjacency has a NaN or infinite weight at {tuple(bad)}. Fix: every a_mk must "
-                "be a finite number >= 0 (0 = no edge)."
-            )
-        if (a < 0).any():
-            bad = torch.nonzero(a < 0)[0].tolist()
-            raise ValueError(
-                f"adjacency has a negative weight {a[bad[0], bad[1]].item():g} at {tuple(bad)}. "
-                "Fix: weights must be >= 0; use 0 for 'no edge' or Metropolis weights "
-                "(Topology.from_graph(graph, weights='metropolis'))."
-            )
-        diag = torch.diagonal(a)
-        if (diag != 0).any():
-            i = int(torch.nonzero(diag)[0])
-            raise ValueError(
-                f"adjacency has a non-zero diagonal (a_{i}{i} = {diag[i].item():g}). Fix: set the "
-                "diagonal to 0; an agent's self-weight is implied by W = I - L."
-            )
-        if not torch.allclose(a, a.T, rtol=0.0, atol=1e-12):
-            i, j = torch.nonzero((a - a.T).abs() > 1e-12)[0].tolist()
-            raise ValueError(
-                f"adjacency is not symmetric: a_{i}{j} = {a[i, j].item():g} but a_{j}{i} = "
-                f"{a[j, i].item():g}. Fix: the consensus graph is undirected; use (A + A.T) / 2 or "
-                "give each edge once in Topology.from_edges."
-            )
+        a = _graph.as_matrix(adjacency)
+        _graph.check_adjacency(a)
         self._adjacency = a
         if check_convergence:
-            if not self.is_connected:
-                comps = self.components()
-                raise ValueError(
-                    f"graph is disconnected: {len(comps)} components {comps}, so the agents can "
-                    "never agree on one average. Fix: add edges joining the components (e.g. "
-                    "Topology.ring(M) or Topology.line(M)), or pass check_convergence=False for "
-                    "deliberately separate groups."
-                )
-            rho = self.convergence_factor
-            if rho >= 1.0 - _STABILITY_TOL:
-                eig = torch.linalg.eigvalsh(self.mixing_matrix)
-                raise ValueError(
-                    f"mixing matrix W = I - L is unstable: convergence factor rho(W - 11^T/M) = "
-                    f"{rho:.4f} >= 1 (eigenvalues of W: {[round(x, 4) for x in eig.tolist()]}), "
-                    "so repeated mixing never reaches the average (an eigenvalue <= -1 makes the "
-                    "agents oscillate or diverge). Fix: use Metropolis-Hastings weights "
-                    "a_mk = 1 / (1 + max(d_m, d_k)), i.e. "
-                    "Topology.from_graph(adjacency > 0, weights='metropolis'), or scale the "
-                    "weights down so every weighted degree is < 1."
-                )
+            _graph.check_convergence(a)
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -182,13 +96,14 @@ class Topology:
             >>> Topology.from_graph(torch.ones(3, 3), weights="max_degree").adjacency[0, 1]
             tensor(0.3333, dtype=torch.float64)
         """
-        g = _as_matrix(graph)
+        g = _graph.as_matrix(graph)
         if not torch.allclose(g, g.T):
             raise ValueError(
                 "graph is not symmetric. Fix: the consensus graph is undirected; pass "
                 "(G + G.T) > 0."
             )
-        return cls(_apply_rule(g, weights, epsilon), check_convergence=check_convergence)
+        return cls(_graph.weighted_adjacency(g, weights, epsilon),
+                   check_convergence=check_convergence)
 
     @classmethod
     def from_edges(
@@ -362,12 +277,12 @@ class Topology:
     @property
     def laplacian(self) -> torch.Tensor:
         """Graph Laplacian ``L = D - A`` (float64, M x M)."""
-        return torch.diag(self.degree) - self._adjacency
+        return _graph.laplacian(self._adjacency)
 
     @property
     def mixing_matrix(self) -> torch.Tensor:
         """Consensus mixing matrix ``W = I - L`` (float64, M x M, symmetric, rows sum to 1)."""
-        return torch.eye(self.num_agents, dtype=torch.float64) - self.laplacian
+        return _graph.mixing_matrix(self._adjacency)
 
     @property
     def convergence_factor(self) -> float:
@@ -375,9 +290,7 @@ class Topology:
 
         After k mixes with no gradient, ``||psi_k - mean|| <= rho^k ||psi_0 - mean||``.
         """
-        m = self.num_agents
-        w = self.mixing_matrix - torch.full((m, m), 1.0 / m, dtype=torch.float64)
-        return float(torch.linalg.eigvalsh(w).abs().max())
+        return _graph.convergence_factor(self._adjacency)
 
     @property
     def is_connected(self) -> bool:
@@ -386,24 +299,7 @@ class Topology:
 
     def components(self) -> list[list[int]]:
         """Connected components, each a sorted list of agent indices."""
-        m = self.num_agents
-        seen = [False] * m
-        comps = []
-        nbrs = [torch.nonzero(self._adjacency[i] > 0).flatten().tolist() for i in range(m)]
-        for s in range(m):
-            if seen[s]:
-                continue
-            stack, comp = [s], []
-            seen[s] = True
-            while stack:
-                v = stack.pop()
-                comp.append(v)
-                for u in nbrs[v]:
-                    if not seen[u]:
-                        seen[u] = True
-                        stack.append(u)
-            comps.append(sorted(comp))
-        return comps
+        return _graph.components(self._adjacency)
 
     def neighbors(self, m: int) -> list[int]:
         """Indices k with ``a_mk > 0``."""
@@ -437,88 +333,3 @@ class Topology:
 def _check_m(m: int) -> None:
     if not isinstance(m, int) or m < 1:
         raise ValueError(f"number of agents must be an int >= 1, got {m!r}.")
-
-
-class TopologySchedule:
-    """A time-varying topology: ``schedule(step) -> Topology``.
-
-    Args:
-        schedule: one of
-
-            * a callable ``step -> Topology``;
-            * a mapping ``{first_step: Topology}``: piecewise constant, the topology with the
-              largest ``first_step <= step`` applies (must contain 0);
-            * a sequence of topologies used cyclically (``seq[step % len(seq)]``), e.g.
-              alternating matchings whose union is connected.
-
-    The members of a schedule may be individually disconnected (build them with
-    ``check_convergence=False``); consensus then needs the union over a window to be connected.
-
-    Examples:
-        >>> from csar_torchrl.consensus import Topology, TopologySchedule
-        >>> sched = TopologySchedule({0: Topology.complete(4), 100: Topology.ring(4)})
-        >>> sched(99) == Topology.complete(4), sched(100) == Topology.ring(4)
-        (True, True)
-        >>> pairs = [Topology.from_edges([(0, 1), (2, 3)], check_convergence=False),
-        ...          Topology.from_edges([(1, 2), (3, 0)], check_convergence=False)]
-        >>> TopologySchedule(pairs)(3).neighbors(1)
-        [2]
-    """
-
-    def __init__(
-        self,
-        schedule: Callable[[int], Topology] | Mapping[int, Topology] | Sequence[Topology],
-    ) -> None:
-        if isinstance(schedule, Mapping):
-            if 0 not in schedule:
-                raise ValueError(
-                    "a topology schedule mapping must contain step 0. Fix: add "
-                    "{0: Topology.ring(M), ...}."
-                )
-            self._starts = sorted(int(k) for k in schedule)
-            self._table = {int(k): v for k, v in schedule.items()}
-            self._fn = self._lookup
-            members = list(self._table.values())
-        elif callable(schedule):
-            self._fn = schedule
-            members = []
-        else:
-            members = list(schedule)
-            if not members:
-                raise ValueError("empty topology sequence. Fix: pass at least one Topology.")
-            self._fn = lambda step: members[step % len(members)]
-        for t in members:
-            if not isinstance(t, Topology):
-                raise ValueError(
-                    f"schedule member {t!r} is not a Topology. Fix: build it with Topology(...)."
-                )
-        sizes = {t.num_agents for t in members}
-        if len(sizes) > 1:
-            raise ValueError(
-                f"schedule members have different numbers of agents {sorted(sizes)}. Fix: every "
-                "topology in a schedule must span the same M agents."
-            )
-        self._num_agents = sizes.pop() if sizes else None
-
-    def _lookup(self, step: int) -> Topology:
-        start = 0
-        for s in self._starts:
-            if s <= step:
-                start = s
-            else:
-                break
-        return self._table[start]
-
-    @property
-    def num_agents(self) -> int | None:
-        """M if known from the members (``None`` for a bare callable)."""
-        return self._num_agents
-
-    def __call__(self, step: int) -> Topology:
-        topo = self._fn(int(step))
-        if not isinstance(topo, Topology):
-            raise ValueError(
-                f"topology schedule returned {type(topo).__name__} at step {step}. Fix: the "
-                "callable must return a Topology."
-            )
-        return topo

@@ -1,7 +1,6 @@
 """DistributedConsensusMixer with 4 real gloo processes on 127.0.0.1."""
 
 import json
-import socket
 import time
 
 import pytest
@@ -9,16 +8,11 @@ import torch
 import torch.multiprocessing as mp
 
 from csar_torchrl.consensus import ConsensusHook, ConsensusMixer, Topology
+from tests._launch import free_port
 from tests.consensus import _dist_workers as w
 
 WORLD = 4
 TIMEOUT = 4.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def run_workers(args, deadline_s: float):

@@ -93,12 +93,18 @@ def test_optimizer_hooks_several_steps(order, n_opts):
     assert hook.num_mixes == 4
 
 
-def test_every_k():
-    agents, (opt,), hook = setup("atc", every=2)
+def stepped(order, iterations, every=1):
+    """setup() with its one optimizer registered on the hook, stepped ``iterations`` times."""
+    agents, (opt,), hook = setup(order, every=every)
     hook.register_optimizer(opt)
-    for _ in range(5):
+    for _ in range(iterations):
         backward_all(agents)
         opt.step()
+    return agents, opt, hook
+
+
+def test_every_k():
+    agents, _, hook = stepped("atc", 5, every=2)
     assert hook.num_mixes == 3 and hook.num_iterations == 5  # iterations 0, 2, 4
     assert values(agents) == pytest.approx(reference("atc", 5, every=2), abs=1e-5)
 
@@ -125,11 +131,7 @@ def test_stacked_params_optimizer_cta():
 
 
 def test_state_dict_and_validation():
-    agents, (opt,), hook = setup("atc", every=3)
-    hook.register_optimizer(opt)
-    for _ in range(2):
-        backward_all(agents)
-        opt.step()
+    _, _, hook = stepped("atc", 2, every=3)
     sd = hook.state_dict()
     _, _, hook2 = setup("atc", every=3)
     hook2.load_state_dict(sd)

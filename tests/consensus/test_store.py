@@ -5,7 +5,6 @@ The listening sockets are read from /proc/net/tcp{,6}, not from the code's own i
 
 import ast
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -14,25 +13,14 @@ from pathlib import Path
 import pytest
 
 from csar_torchrl.consensus import listening_addresses
+from tests._launch import REPO, child_env, free_port
 
-REPO = Path(__file__).resolve().parents[2]
 WORKER = str(REPO / "tests" / "consensus" / "_store_worker.py")
 pytestmark = pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux procfs")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _env() -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items()
-           if not k.startswith(("TORCHELASTIC_", "RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_",
-                                "GLOO_", "NCCL_"))}
-    env["PYTHONPATH"] = f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"
-    env["OMP_NUM_THREADS"] = "1"
-    return env
+    return child_env(strip=("GLOO_", "NCCL_"), OMP_NUM_THREADS="1")
 
 
 def _torchrun(tmp: Path, allow: bool, nproc: int = 2):
@@ -105,6 +93,8 @@ def test_plain_launch_binds_the_store_to_loopback_only(tmp_path):
 
 
 @pytest.mark.parametrize("path", ["csar_torchrl/consensus/distributed.py",
+                                  "csar_torchrl/consensus/collectives.py",
+                                  "csar_torchrl/consensus/process_group.py",
                                   "csar_torchrl/experiments/distributed_run.py"])
 def test_no_pickling_collectives_or_private_torch_apis(path):
     tree = ast.parse((REPO / path).read_text())
