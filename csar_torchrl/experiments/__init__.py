@@ -18,7 +18,8 @@ from csar_torchrl.experiments.experiment import (
 )
 from csar_torchrl.experiments.plotting import plot_run, plot_seed_curves
 from csar_torchrl.experiments.run_checkpoint import CheckpointFallbackWarning, RunCheckpointer
-from csar_torchrl.experiments.run_dir import RunLogger, prepare_run_dir, write_json
+from csar_torchrl.experiments.run_dir import prepare_run_dir, write_json
+from csar_torchrl.experiments.run_logger import RunLogger
 
 __all__ = [
     "build_agents",

@@ -64,7 +64,8 @@ from csar_torchrl.experiments.experiment import (
 )
 from csar_torchrl.experiments.plotting import plot_run
 from csar_torchrl.experiments.run_checkpoint import RunCheckpointer
-from csar_torchrl.experiments.run_dir import RunLogger, write_json
+from csar_torchrl.experiments.run_dir import write_json
+from csar_torchrl.experiments.run_logger import RunLogger
 from csar_torchrl.training.checkpoint import save_checkpoint
 from csar_torchrl.training.csar import CSARLoop, derive_seed
 from csar_torchrl.training.metrics import SuccessTracker, windowed_success

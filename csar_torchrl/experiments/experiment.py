@@ -37,12 +37,12 @@ from csar_torchrl.experiments.plotting import plot_run
 from csar_torchrl.experiments.run_checkpoint import RunCheckpointer
 from csar_torchrl.experiments.run_dir import (
     has_checkpoint,
-    logger_from_config,
     prepare_run_dir,
     resolve_run_dir,
     write_json,
     write_run_config,
 )
+from csar_torchrl.experiments.run_logger import logger_from_config
 from csar_torchrl.modules import resolve_precision
 from csar_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
 from csar_torchrl.training.csar import CSARLoop, derive_seed
@@ -391,7 +391,7 @@ def run_experiment(cfg: DictConfig, *, recipe: str = "csar") -> dict[str, Any]:
         init_state, info = ensure_pretrained(cfg, float(cfg.pretrain.level))
         extra = {"pretrained": {**info, "wall_time_s": time.time() - t0}}
     levels = [float(lv) for lv in cfg.pretrain.levels] if cfg.strategy == "sim_only" else ()
-    from csar_torchrl.training.evaluate import make_eval_hook  # None unless frozen_eval.every
+    from csar_torchrl.experiments.frozen_eval import make_eval_hook  # None unless frozen_eval.every
 
     return train(cfg, strategy=cfg.strategy, run_dir=run_dir, total_steps=int(cfg.total_steps),
                  seed=int(cfg.seed), init_state=init_state, levels=levels, level_dir=run_dir,

@@ -86,7 +86,7 @@ class Runner:
         agents: the agents whose replay and weights the checkpointer saves.
         tracker: a :class:`~csar_torchrl.training.metrics.SuccessTracker` over the robots.
         logger: anything with ``log(scalars, step)`` (a
-            :class:`~csar_torchrl.experiments.run_dir.RunLogger`).
+            :class:`~csar_torchrl.experiments.run_logger.RunLogger`).
         checkpointer: a :class:`~csar_torchrl.experiments.run_checkpoint.RunCheckpointer`.
         total_steps: the last step.
         every: checkpoint (and env reset) period in steps.

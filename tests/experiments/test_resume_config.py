@@ -12,14 +12,10 @@ import pytest
 import yaml
 from hydra import compose, initialize_config_dir
 
-from csar_torchrl.experiments import run_dir as run_dir_mod
 from csar_torchrl.experiments import run_experiment
-from csar_torchrl.experiments.run_dir import (
-    ConfigChangedError,
-    RunDirError,
-    logger_from_config,
-    write_run_config,
-)
+from csar_torchrl.experiments import run_logger as run_dir_mod  # RunLogger, its csv, get_logger
+from csar_torchrl.experiments.run_dir import ConfigChangedError, RunDirError, write_run_config
+from csar_torchrl.experiments.run_logger import logger_from_config
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG_DIR = REPO / "recipes" / "config" / "csar"

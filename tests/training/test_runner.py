@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from csar_torchrl.experiments import RunCheckpointer
-from csar_torchrl.experiments.run_dir import RunLogger
+from csar_torchrl.experiments.run_logger import RunLogger
 from csar_torchrl.training import load_checkpoint
 from csar_torchrl.training.metrics import SuccessTracker
 from csar_torchrl.training.runner import Runner, instantiate_callbacks
