@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import datetime
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -21,25 +20,12 @@ from csar_torchrl.experiments import RunCheckpointer
 from csar_torchrl.experiments.distributed_run import EXIT_PEER_FAILURE, rank_names
 from csar_torchrl.modules import SuctionNet
 from csar_torchrl.training import PixelDQNAgent, load_checkpoint
+from tests._launch import REPO, child_env, free_port
 from tests.recipes.faults import fault_args
 
-REPO = Path(__file__).resolve().parents[2]
 RECIPE = str(REPO / "recipes" / "csar_distributed.py")
 WORLD = 3
 ROBOTS = ["real", "sim0", "sim1"]  # real_rank: 0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _env() -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items()
-           if not k.startswith(("TORCHELASTIC_", "RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_"))}
-    env["PYTHONPATH"] = f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"
-    return env
 
 
 def _smoke_args(tmp: Path, *extra: str) -> list[str]:
@@ -52,7 +38,7 @@ def _torchrun(tmp: Path, *extra: str, max_restarts: int = 0, timeout: float = 40
            f"--master-port={free_port()}", "--monitor-interval=0.2", RECIPE,
            # torchrun's store listens on every interface: the run refuses unless accepted
            *_smoke_args(tmp, "dist.allow_exposed_store=true", *extra)]
-    return subprocess.run(cmd, cwd=REPO, env=_env(), capture_output=True, text=True,
+    return subprocess.run(cmd, cwd=REPO, env=child_env(), capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -139,7 +125,7 @@ def _launch_plain(tmp: Path, *extra: str) -> list[subprocess.Popen]:
     """One process per rank without torchrun (RANK/WORLD_SIZE/MASTER_* set by hand)."""
     port, procs = free_port(), []
     for r in range(WORLD):
-        env = {**_env(), "RANK": str(r), "WORLD_SIZE": str(WORLD), "LOCAL_RANK": str(r),
+        env = {**child_env(), "RANK": str(r), "WORLD_SIZE": str(WORLD), "LOCAL_RANK": str(r),
                "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)}
         out = open(tmp / f"out{r}.txt", "w")  # noqa: SIM115 - closed with the process
         procs.append(subprocess.Popen([sys.executable, RECIPE, *_smoke_args(tmp, *extra)],
