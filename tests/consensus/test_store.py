@@ -3,7 +3,6 @@
 The listening sockets are read from /proc/net/tcp{,6}, not from the code's own idea of them.
 """
 
-import ast
 import json
 import socket
 import subprocess
@@ -14,6 +13,7 @@ import pytest
 
 from csar_torchrl.consensus import listening_addresses
 from tests._launch import REPO, child_env, free_port
+from tests._no_pickle import forbidden_attributes
 
 WORKER = str(REPO / "tests" / "consensus" / "_store_worker.py")
 pytestmark = pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux procfs")
@@ -92,14 +92,15 @@ def test_plain_launch_binds_the_store_to_loopback_only(tmp_path):
     assert results[0]["listening"] == ["127.0.0.1"]  # rank 0's store: loopback only
 
 
+# the experiments/ modules that talk to peers: tests/experiments/test_distributed_rank.py
 @pytest.mark.parametrize("path", ["csar_torchrl/consensus/distributed.py",
                                   "csar_torchrl/consensus/collectives.py",
-                                  "csar_torchrl/consensus/process_group.py",
-                                  "csar_torchrl/experiments/distributed_run.py"])
+                                  "csar_torchrl/consensus/process_group.py"])
 def test_no_pickling_collectives_or_private_torch_apis(path):
-    tree = ast.parse((REPO / path).read_text())
-    used = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
-    pickling = {"all_gather_object", "broadcast_object_list", "gather_object",
-                "scatter_object_list", "send_object_list", "recv_object_list"}
-    assert not used & pickling
-    assert "_get_default_store" not in used and "distributed_c10d" not in used
+    assert forbidden_attributes(REPO / path) == set()
+
+
+def test_the_pickle_check_sees_a_pickling_call(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("import torch.distributed as dist\ndist.broadcast_object_list([1])\n")
+    assert forbidden_attributes(bad) == {"broadcast_object_list"}
