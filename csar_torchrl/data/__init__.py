@@ -5,11 +5,11 @@ from csar_torchrl.data.replay import (
     EMPTY_MARKER,
     TRANSITION_KEYS,
     ReplayDumpError,
-    compact_transition,
+    CompactTransition,
     dump_replay_atomic,
-    expand_transition,
     load_replay_dump,
     make_replay_buffer,
+    transition_transform,
 )
 
 __all__ = [
@@ -17,8 +17,8 @@ __all__ = [
     "d4_transform",
     "EMPTY_MARKER",
     "TRANSITION_KEYS",
-    "compact_transition",
-    "expand_transition",
+    "CompactTransition",
+    "transition_transform",
     "make_replay_buffer",
     "dump_replay_atomic",
     "load_replay_dump",

@@ -1,8 +1,9 @@
 """Replay buffers for pixel-wise DQN transitions.
 
-Transitions are stored compactly: colour heightmaps stay uint8, depth heightmaps are stored as
-float16 (about 0.02 mm resolution at 5 cm, 0.25 mm at 0.5 m), the action as int64, the action mask
-as bool; only the keys the loss needs are kept. ``sample()`` gives float32 depth back.
+Transitions are stored compactly by the buffer's own ``transform=`` (TorchRL applies its inverse
+on ``add``): colour heightmaps stay uint8, depth heightmaps are stored as float16 (about 0.02 mm
+resolution at 5 cm, 0.25 mm at 0.5 m), the action as int64, the action mask as bool; only the
+keys the loss needs are kept. ``sample()`` and ``rb[index]`` give float32 depth back.
 """
 
 from __future__ import annotations
@@ -24,14 +25,15 @@ from torchrl.data import (
     RandomSampler,
     TensorDictReplayBuffer,
 )
+from torchrl.envs.transforms import Compose, DTypeCastTransform, Transform
 
 from csar_torchrl.atomic_io import fsync_dir, fsync_tree
 
 __all__ = [
     "EMPTY_MARKER",
     "TRANSITION_KEYS",
-    "compact_transition",
-    "expand_transition",
+    "CompactTransition",
+    "transition_transform",
     "make_replay_buffer",
     "dump_replay_atomic",
     "load_replay_dump",
@@ -47,44 +49,78 @@ TRANSITION_KEYS = (
     *[("next", k) for k in DONE_KEYS],
 )
 _DEPTH_KEYS = ("depth_heightmap", ("next", "depth_heightmap"))
+_REQUIRED = ("color_heightmap", "depth_heightmap", "action", ("next", "reward"), ("next", "done"),
+             ("next", "color_heightmap"), ("next", "depth_heightmap"))
 EMPTY_MARKER = "EMPTY"  # marker of empty dumps in the pre-v2 format (no longer written)
 
 
-def compact_transition(td: TensorDictBase) -> TensorDictBase:
-    """Keeps the keys the DQN loss needs and casts depth to float16 (colour stays uint8).
+class CompactTransition(Transform):
+    """Replay transform half that checks an added transition and keeps the loss's keys only.
 
-    Raises:
-        ValueError: when a required key is missing.
+    On ``add``/``extend`` (TorchRL calls ``transform.inv``) it refuses transitions without the
+    keys the DQN loss reads, keeps :data:`TRANSITION_KEYS`, sets ``("next", "terminated")`` from
+    ``"done"`` when the env has no termination flag, checks the colour dtype and stores the
+    action as int64. Sampling passes data through unchanged. :func:`transition_transform` pairs
+    it with TorchRL's ``DTypeCastTransform`` for the depth maps.
     """
-    required = ("color_heightmap", "depth_heightmap", "action", ("next", "reward"),
-                ("next", "done"), ("next", "color_heightmap"), ("next", "depth_heightmap"))
-    keys = set(td.keys(True, True))
-    missing = [k for k in required if k not in keys]
-    if missing:
-        raise ValueError(
-            f"transition lacks {missing}; add() expects one env transition as returned by "
-            "env.step(policy(td)) (with a 'next' sub-tensordict)."
-        )
-    out = td.select(*[k for k in TRANSITION_KEYS if k in keys]).clone()
-    if ("next", "terminated") not in keys:
-        out["next", "terminated"] = out["next", "done"].clone()
-    for key in _DEPTH_KEYS:
-        out[key] = out[key].to(torch.float16)
-    if out["color_heightmap"].dtype != torch.uint8:
-        raise ValueError(
-            "color_heightmap must be uint8 [3, H, W] (the env contract); got "
-            f"{out['color_heightmap'].dtype}."
-        )
-    out["action"] = out["action"].to(torch.int64)
-    return out
+
+    def __init__(self) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+
+    def _call(self, td: TensorDictBase) -> TensorDictBase:
+        return td
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        return td
+
+    def _inv_call(self, td: TensorDictBase) -> TensorDictBase:
+        keys = set(td.keys(True, True))
+        missing = [k for k in _REQUIRED if k not in keys]
+        if missing:
+            raise ValueError(
+                f"transition lacks {missing}; add() expects env transitions as returned by "
+                "env.step(policy(td)) (with a 'next' sub-tensordict)."
+            )
+        out = td.select(*[k for k in TRANSITION_KEYS if k in keys])
+        if ("next", "terminated") not in keys:
+            out["next", "terminated"] = out["next", "done"].clone()
+        if out["color_heightmap"].dtype != torch.uint8:
+            raise ValueError(
+                "color_heightmap must be uint8 [3, H, W] (the env contract); got "
+                f"{out['color_heightmap'].dtype}."
+            )
+        out["action"] = out["action"].to(torch.int64)
+        return out
 
 
-def expand_transition(td: TensorDictBase) -> TensorDictBase:
-    """Inverse of the compaction for the loss: depth back to float32 (in place, returns td)."""
-    for key in _DEPTH_KEYS:
-        if key in td.keys(True, True):
-            td[key] = td[key].to(torch.float32)
-    return td
+def transition_transform() -> Compose:
+    """The replay ``transform=`` for pixel DQN transitions (compact storage, float32 samples).
+
+    Adding a transition keeps the loss's keys (:class:`CompactTransition`) and stores the depth
+    maps as float16; sampling (and ``rb[index]``) casts them back to float32. Colour stays uint8.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from csar_torchrl.data import make_replay_buffer
+        >>> rb = make_replay_buffer(capacity=4, batch_size=1)
+        >>> obs = dict(color_heightmap=torch.zeros(3, 4, 4, dtype=torch.uint8),
+        ...            depth_heightmap=torch.full((1, 4, 4), 0.05))
+        >>> done = torch.ones(1, dtype=torch.bool)
+        >>> td = TensorDict(**obs, action=torch.tensor(3), action_value=torch.zeros(16),
+        ...                 next=TensorDict(**obs, reward=torch.ones(1), done=done))
+        >>> i = rb.add(td)
+        >>> rb.storage[i]["depth_heightmap"].dtype, rb[i]["depth_heightmap"].dtype
+        (torch.float16, torch.float32)
+        >>> "action_value" in rb[i].keys(), bool(rb[i]["next", "terminated"])
+        (False, True)
+    """
+    depth = list(_DEPTH_KEYS)
+    return Compose(
+        DTypeCastTransform(dtype_in=torch.float16, dtype_out=torch.float32, in_keys=depth,
+                           in_keys_inv=depth),
+        CompactTransition(),  # inv runs first (Compose inverts in reverse order)
+    )
 
 
 def make_replay_buffer(
@@ -110,6 +146,9 @@ def make_replay_buffer(
             (``LazyMemmapStorage`` on disk, in ``storage_dir``).
         storage_dir (path, optional): memmap folder (a temporary one when ``None``).
         device: storage device.
+
+    The buffer's ``transform`` is :func:`transition_transform`: ``add`` takes raw env
+    transitions and stores them compactly, ``sample`` returns float32 depth.
 
     Examples:
         >>> from csar_torchrl.data import make_replay_buffer
@@ -139,6 +178,7 @@ def make_replay_buffer(
         sampler=sampler,
         batch_size=batch_size,
         priority_key="td_error",
+        transform=transition_transform(),
     )
 
 
@@ -264,13 +304,17 @@ def dump_replay_atomic(buffer: TensorDictReplayBuffer, path: str | os.PathLike) 
         >>> from tensordict import TensorDict
         >>> from csar_torchrl.data import dump_replay_atomic, load_replay_dump, make_replay_buffer
         >>> rb = make_replay_buffer(capacity=8, batch_size=2)
-        >>> _ = rb.extend(TensorDict({"x": torch.arange(3.0), "td_error": torch.ones(3)}, [3]))
+        >>> obs = dict(color_heightmap=torch.zeros(3, 3, 4, 4, dtype=torch.uint8),
+        ...            depth_heightmap=torch.zeros(3, 1, 4, 4))
+        >>> done = torch.zeros(3, 1, dtype=torch.bool)
+        >>> _ = rb.extend(TensorDict(**obs, action=torch.arange(3), next=TensorDict(
+        ...     **obs, reward=torch.ones(3, 1), done=done, batch_size=[3]), batch_size=[3]))
         >>> path = tempfile.mkdtemp() + "/replay"
         >>> dump_replay_atomic(rb, path)
         >>> rb2 = make_replay_buffer(capacity=8, batch_size=2)
         >>> load_replay_dump(rb2, path)
-        >>> rb2[:]["x"]
-        tensor([0., 1., 2.])
+        >>> rb2[:]["action"]
+        tensor([0, 1, 2])
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

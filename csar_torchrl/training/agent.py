@@ -26,9 +26,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from csar_torchrl.data import (
     RandomD4,
     ReplayDumpError,
-    compact_transition,
     dump_replay_atomic,
-    expand_transition,
     load_replay_dump,
     make_replay_buffer,
 )
@@ -273,7 +271,7 @@ class PixelDQNAgent:
                 f"add() takes one unbatched transition, got batch_size {transition.batch_size}; "
                 "call it once per env step (or use agent.replay_buffer.extend for batches)."
             )
-        index = self.replay_buffer.add(compact_transition(transition))
+        index = self.replay_buffer.add(transition)  # compacted by its transform
         self._newest_index = int(index)
         return self._newest_index
 
@@ -292,7 +290,6 @@ class PixelDQNAgent:
                 sample["priority_weight"] = sample["priority_weight"].to(torch.float32)
             parts.append(sample.select(*newest.keys(True, True)))
         batch = torch.cat(parts, 0) if len(parts) > 1 else newest
-        batch = expand_transition(batch)
         if self._augment is not None:
             batch = self._augment(batch)
         if self.reward_scale != 1.0:

@@ -5,9 +5,7 @@ from tensordict import TensorDict
 
 from csar_torchrl.data import (
     ReplayDumpError,
-    compact_transition,
     dump_replay_atomic,
-    expand_transition,
     load_replay_dump,
     make_replay_buffer,
 )
@@ -29,21 +27,35 @@ def _transition(i, mask=False):
                                       suction_success=f.clone()))
 
 
-def test_compact_transition_dtypes_and_keys():
-    td = compact_transition(_transition(5, mask=True))
-    assert td["color_heightmap"].dtype == torch.uint8
-    assert td["depth_heightmap"].dtype == torch.float16
-    assert td["next", "depth_heightmap"].dtype == torch.float16
-    assert td["action"].dtype == torch.int64
-    assert td["action_mask"].dtype == torch.bool
-    assert "action_value" not in td.keys()
-    assert ("next", "truncated") not in td.keys(True)
-    back = expand_transition(td.clone())
-    assert back["depth_heightmap"].dtype == torch.float32
-    torch.testing.assert_close(back["depth_heightmap"], torch.full((1, H, H), 0.005),
-                               atol=1e-5, rtol=0)
+def test_replay_transform_stores_compactly_and_samples_float32():
+    rb = make_replay_buffer(capacity=4, batch_size=1)
+    raw = _transition(5, mask=True)
+    i = rb.add(raw)
+    stored = rb.storage[i]  # what is kept, before the sampling transform
+    assert stored["color_heightmap"].dtype == torch.uint8
+    assert stored["depth_heightmap"].dtype == torch.float16
+    assert stored["next", "depth_heightmap"].dtype == torch.float16
+    assert stored["action"].dtype == torch.int64
+    assert stored["action_mask"].dtype == torch.bool
+    assert "action_value" not in stored.keys()
+    assert ("next", "truncated") not in stored.keys(True)
+    for back in (rb[i], rb.sample()[0]):
+        assert back["depth_heightmap"].dtype == torch.float32
+        torch.testing.assert_close(back["depth_heightmap"], torch.full((1, H, H), 0.005),
+                                   atol=1e-5, rtol=0)
+    # the caller's transition is not modified
+    assert raw["depth_heightmap"].dtype == torch.float32 and "action_value" in raw.keys()
+    # no termination flag: taken from done
+    no_term = _transition(2)
+    del no_term["next", "terminated"]
+    no_term["next", "done"] = torch.ones(1, dtype=torch.bool)
+    assert bool(rb[rb.add(no_term)]["next", "terminated"])
     with pytest.raises(ValueError, match="lacks"):
-        compact_transition(_transition(1).exclude("next"))
+        rb.add(_transition(1).exclude("next"))
+    bad = _transition(1)
+    bad["color_heightmap"] = bad["color_heightmap"].float()
+    with pytest.raises(ValueError, match="uint8"):
+        rb.add(bad)
 
 
 @pytest.mark.parametrize("storage", ["tensor", "memmap"])
@@ -51,7 +63,7 @@ def test_round_trip_with_priorities(storage, tmp_path):
     rb = make_replay_buffer(capacity=16, batch_size=4, storage=storage,
                             storage_dir=tmp_path / "scratch" if storage == "memmap" else None)
     for i in range(10):
-        rb.add(compact_transition(_transition(i)))
+        rb.add(_transition(i))
     assert len(rb) == 10
     sample = rb.sample()
     assert "priority_weight" in sample.keys() and "index" in sample.keys()
@@ -82,7 +94,7 @@ def test_round_trip_with_priorities(storage, tmp_path):
 def test_fifo_capacity_and_bad_args():
     rb = make_replay_buffer(capacity=4, batch_size=2, prioritized=False)
     for i in range(6):
-        rb.add(compact_transition(_transition(i)))
+        rb.add(_transition(i))
     assert len(rb) == 4
     assert sorted(rb[torch.arange(4)]["next", "reward"].flatten().tolist()) == [2, 3, 4, 5]
     with pytest.raises(ValueError, match="'tensor' or 'memmap'"):
@@ -95,11 +107,11 @@ def test_atomic_dump_of_empty_and_full_buffers(tmp_path):
     rb = make_replay_buffer(capacity=8, batch_size=2)
     dump_replay_atomic(rb, tmp_path / "replay")
     full = make_replay_buffer(capacity=8, batch_size=2)
-    full.add(compact_transition(_transition(7)))
+    full.add(_transition(7))
     load_replay_dump(full, tmp_path / "replay")  # an empty dump empties the buffer
     assert len(full) == 0
     for i in range(3):
-        rb.add(compact_transition(_transition(i)))
+        rb.add(_transition(i))
     dump_replay_atomic(rb, tmp_path / "replay")  # replaces the old dump
     assert sorted(p.name for p in tmp_path.iterdir()) == ["replay"]  # no temp folders left
     rb2 = make_replay_buffer(capacity=8, batch_size=2)
@@ -110,12 +122,12 @@ def test_atomic_dump_of_empty_and_full_buffers(tmp_path):
 def test_wrapped_buffer_resumes_writing_and_sampling_identically(tmp_path):
     rb = make_replay_buffer(capacity=4, batch_size=3)
     for i in range(6):  # wraps: slots hold 4, 5, 2, 3 and the writer points at slot 2
-        rb.add(compact_transition(_transition(i)))
+        rb.add(_transition(i))
     dump_replay_atomic(rb, tmp_path / "replay")
     rb2 = make_replay_buffer(capacity=4, batch_size=3)
     load_replay_dump(rb2, tmp_path / "replay")
     for buf in (rb, rb2):
-        buf.add(compact_transition(_transition(6)))
+        buf.add(_transition(6))
     assert torch.equal(rb[:]["next", "reward"], rb2[:]["next", "reward"])
     assert rb2[:]["next", "reward"].flatten().tolist() == [4.0, 5.0, 6.0, 3.0]
     draws = []
@@ -146,7 +158,7 @@ def test_planted_pickles_never_execute(tmp_path):
     marker = tmp_path / "PWNED"
     rb = make_replay_buffer(capacity=8, batch_size=2)
     for i in range(3):
-        rb.add(compact_transition(_transition(i)))
+        rb.add(_transition(i))
     # (a) our dump with pickles next to its files: loads, executes nothing
     dump_replay_atomic(rb, tmp_path / "ours")
     _plant_pickles(tmp_path / "ours", marker)
@@ -175,7 +187,7 @@ def test_truncated_or_tampered_dump_gives_clear_error(tmp_path):
 
     rb = make_replay_buffer(capacity=8, batch_size=2)
     for i in range(3):
-        rb.add(compact_transition(_transition(i)))
+        rb.add(_transition(i))
     dump_replay_atomic(rb, tmp_path / "replay")
     index = json.loads((tmp_path / "replay" / "replay.json").read_text())
     data = tmp_path / "replay" / index["fields"][0]["file"]
