@@ -19,8 +19,8 @@ from csar_torchrl.experiments.run_logger import logger_from_config
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG_DIR = REPO / "recipes" / "config" / "csar"
-STANDIN = "tests.training.standin_env.StandInSuctionEnv"
-FAST = [f"env.sim._target_={STANDIN}", "+env.sim.cube_px=10", f"env.real._target_={STANDIN}",
+FAKE_SIM, FAKE_REAL = "tests.fake_backend.fake_sim_env", "tests.fake_backend.fake_real_env"
+FAST = [f"env.sim._target_={FAKE_SIM}", "+env.sim.cube_px=10", f"env.real._target_={FAKE_REAL}",
         "+env.real.cube_px=10", "pretrain.level=null", "total_steps=6", "checkpoint.every=3",
         "num_sim=1"]
 ROWS = Path("logs/csv/scalars/real/success_rate.csv")

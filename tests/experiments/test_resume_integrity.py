@@ -23,7 +23,7 @@ from csar_torchrl.training import (
     save_agent_checkpoint,
     save_checkpoint,
 )
-from tests.data.standin_env import CubeStandInEnv
+from tests.fake_backend import fake_suction_env
 
 H = 8
 
@@ -46,7 +46,7 @@ def _play(agent, env, n):
 
 @pytest.fixture
 def env():
-    return CubeStandInEnv(H, num_cubes=2, cube=2)
+    return fake_suction_env(H, num_objects=2, cube_px=2)
 
 
 def _malicious_pickle(marker: Path) -> bytes:

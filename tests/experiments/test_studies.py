@@ -17,7 +17,7 @@ from csar_torchrl.training import load_checkpoint
 
 REPO = Path(__file__).resolve().parents[2]
 CSAR_CONFIG = REPO / "recipes" / "config" / "csar"
-STANDIN = "tests.training.standin_env.StandInSuctionEnv"
+FAKE_SIM, FAKE_REAL = "tests.fake_backend.fake_sim_env", "tests.fake_backend.fake_real_env"
 
 
 def _summary(seed, hist, main="real", steps_to=None):
@@ -44,7 +44,7 @@ def test_compose_csar_config_presets_and_overrides():
 
 
 def test_run_study_writes_results_and_reuses_runs(tmp_path):
-    envs = [f"env.sim._target_={STANDIN}", "+env.sim.cube_px=10", f"env.real._target_={STANDIN}",
+    envs = [f"env.sim._target_={FAKE_SIM}", "+env.sim.cube_px=10", f"env.real._target_={FAKE_REAL}",
             "+env.real.cube_px=10"]
     common = [*envs, "pretrain.level=null", "total_steps=6", f"runs_root={tmp_path}"]
     variants = {"1 sim": ["num_sim=1"], "2 sim": ["num_sim=2"]}

@@ -21,11 +21,11 @@ from csar_torchrl.training import load_checkpoint, steps_to_threshold
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG_DIR = REPO / "recipes" / "config" / "csar"
-STANDIN = "tests.training.standin_env.StandInSuctionEnv"
+FAKE_SIM, FAKE_REAL = "tests.fake_backend.fake_sim_env", "tests.fake_backend.fake_real_env"
 # synthetic envs: the loop logic at 0.05 s per iteration (the real envs are used in the e2e test)
 STANDIN_ENVS = [
-    f"env.sim._target_={STANDIN}", "+env.sim.cube_px=10",
-    f"env.real._target_={STANDIN}", "+env.real.cube_px=10",
+    f"env.sim._target_={FAKE_SIM}", "+env.sim.cube_px=10",
+    f"env.real._target_={FAKE_REAL}", "+env.real.cube_px=10",
 ]
 
 
@@ -145,7 +145,10 @@ def test_pretrain_cache_levels_do_not_depend_on_request_order(tmp_path):
     from csar_torchrl.experiments import ensure_pretrained
 
     def cfg(name):
-        return _cfg(tmp_path, f"env.sim._target_={STANDIN}", "+env.sim.cube_px=6",
+        # binary reward: with 8 cm fake cubes (6 px at 14 mm) the graded reward pays ~0 off the
+        # centre and pre-training to 0.6 takes ~95 steps instead of ~26
+        return _cfg(tmp_path, f"env.sim._target_={FAKE_SIM}", "+env.sim.cube_px=6",
+                    "+env.sim.reward=binary",
                     f"pretrain.cache_dir={tmp_path / name}", "pretrain.max_steps=300",
                     "checkpoint.every=4", "metrics.window=10")
 

@@ -12,9 +12,9 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def test_ablate_topology_smoke_subprocess(tmp_path):
-    standin = "tests.training.standin_env.StandInSuctionEnv"
-    over = (f"csar_overrides=['env.sim._target_={standin}','+env.sim.cube_px=10',"
-            f"'env.real._target_={standin}','+env.real.cube_px=10',"
+    sim, real = "tests.fake_backend.fake_sim_env", "tests.fake_backend.fake_real_env"
+    over = (f"csar_overrides=['env.sim._target_={sim}','+env.sim.cube_px=10',"
+            f"'env.real._target_={real}','+env.real.cube_px=10',"
             f"'pretrain.cache_dir={tmp_path / 'pre'}','runs_root={tmp_path}']")
     env = {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     out = subprocess.run([sys.executable, str(REPO / "recipes" / "ablate_topology.py"),

@@ -1,4 +1,4 @@
-"""PixelDQNAgent against a tiny stand-in env (synthetic cube heightmaps)."""
+"""PixelDQNAgent against the real SuctionPickEnv over a fake backend (synthetic cube maps)."""
 
 import collections
 
@@ -9,7 +9,7 @@ from torchrl.envs.utils import step_mdp
 
 from csar_torchrl.modules import SuctionNet
 from csar_torchrl.training import PixelDQNAgent
-from tests.data.standin_env import CubeStandInEnv
+from tests.fake_backend import fake_suction_env
 
 H = 16
 
@@ -35,7 +35,7 @@ def _play(agent, env, td, steps, log=None):
 
 
 def test_net_loss_optimizer_share_objects():
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     agent = _agent(env)
     net_params = {id(p) for p in agent.net.parameters()}
     loss_vals = list(agent.loss_module.value_network_params.values(True, True))
@@ -57,7 +57,7 @@ def test_net_loss_optimizer_share_objects():
 
 def test_in_place_mixing_is_seen_by_loss_optimizer_and_target():
     """Consensus rebinds ``param.data`` between backward and step; everything must follow."""
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     agent = _agent(env, target_update_interval=1, lr=0.1, momentum=0.0)
     _play(agent, env, env.reset(), 1)
     agent.backward()
@@ -72,7 +72,7 @@ def test_in_place_mixing_is_seen_by_loss_optimizer_and_target():
 
 
 def test_act_explore_and_greedy():
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     agent = _agent(env, eps_init=1.0, eps_end=1.0)
     td = env.reset()
     acts = {int(agent.act(td.clone())["action"]) for _ in range(10)}
@@ -83,7 +83,7 @@ def test_act_explore_and_greedy():
 
 
 def test_epsilon_anneals_per_optimizer_step():
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     agent = _agent(env, eps_init=0.5, eps_end=0.1, annealing_num_steps=4)
     assert agent.epsilon == pytest.approx(0.5)
     _play(agent, env, env.reset(), 2)
@@ -94,7 +94,7 @@ def test_epsilon_anneals_per_optimizer_step():
 
 
 def test_batch_is_newest_plus_replay_and_priorities_update():
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     agent = _agent(env, batch_size=3)
     td = _play(agent, env, env.reset(), 5)
     td = env.step(agent.act(td))
@@ -115,10 +115,11 @@ def test_batch_is_newest_plus_replay_and_priorities_update():
 
 
 def test_reward_scale_applies_to_loss_only():
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     agent = _agent(env, reward_scale=0.5, batch_size=0)
     td = env.reset()
-    td["action"] = torch.tensor(env.centres[0][0] * H + env.centres[0][1])
+    i, j = env.backend.centre_pixel(0)
+    td["action"] = torch.tensor(i * H + j)
     td = env.step(td)
     agent.add(td)
     agent.backward()
@@ -127,7 +128,7 @@ def test_reward_scale_applies_to_loss_only():
 
 
 def test_action_mask_is_respected():
-    env = CubeStandInEnv(H, action_mask=True)
+    env = fake_suction_env(H, action_mask=True)
     agent = _agent(env, use_action_mask=True, eps_init=0.5)
     td = env.reset()
     for _ in range(8):
@@ -138,7 +139,7 @@ def test_action_mask_is_respected():
 
 
 def test_bad_arguments_are_explained():
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     with pytest.raises(ValueError, match="'sgd' or 'adam'"):
         _agent(env, optimizer="rmsprop")
     with pytest.raises(ValueError, match="batch_size"):
@@ -154,9 +155,9 @@ def test_tiny_config_learns_above_random():
     """Bounded learning check: 150 steps, windowed success well above the random rate."""
     torch.manual_seed(0)
     np.random.seed(0)  # PrioritizedSampler samples with NumPy's global RNG
-    env = CubeStandInEnv(H, num_cubes=3)
+    env = fake_suction_env(H, num_objects=3)
     env.set_seed(0)
-    random_rate = env.random_success_rate()  # 27 / 256 ~ 0.105
+    random_rate = 3 * 3**2 / H**2  # 27 / 256 ~ 0.105: 3 cubes of 3x3 px (less if they overlap)
     agent = _agent(env, width=8, batch_size=8, lr=3e-3, reward_scale=1 / 2000,
                    annealing_num_steps=100)
     log = []

@@ -18,7 +18,7 @@ from csar_torchrl.training import (
     save_agent_checkpoint,
     save_checkpoint,
 )
-from tests.data.standin_env import CubeStandInEnv
+from tests.fake_backend import fake_suction_env
 
 H = 16
 
@@ -95,7 +95,7 @@ def test_corrupted_foreign_and_missing_checkpoints_give_clear_errors(tmp_path):
 
 
 def test_mismatched_agent_checkpoint(tmp_path):
-    env, env32 = CubeStandInEnv(H), CubeStandInEnv(32)
+    env, env32 = fake_suction_env(H), fake_suction_env(32)
     agent = _agent(env)
     _steps(agent, env, 0, 2)
     save_agent_checkpoint(tmp_path / "ck", agent)
@@ -110,7 +110,7 @@ def test_mismatched_agent_checkpoint(tmp_path):
 
 
 def test_round_trip_bitwise_and_trajectory_continues(tmp_path):
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     # uninterrupted reference: 8 steps
     _seed(123)
     ref = _agent(env)
@@ -145,7 +145,7 @@ def test_round_trip_bitwise_and_trajectory_continues(tmp_path):
 
 
 def test_memmap_agent_checkpoint(tmp_path):
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     agent = _agent(env, storage="memmap", storage_dir=tmp_path / "rb")
     _steps(agent, env, 0, 3)
     save_agent_checkpoint(tmp_path / "ck", agent)
@@ -157,7 +157,7 @@ def test_memmap_agent_checkpoint(tmp_path):
 
 
 def test_checkpoint_before_any_transition(tmp_path):
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     agent = _agent(env)
     save_agent_checkpoint(tmp_path / "ck", agent)
     other = _agent(env)

@@ -16,7 +16,7 @@ from csar_torchrl.training import (
     steps_to_threshold,
     windowed_success,
 )
-from tests.training.standin_env import StandInSuctionEnv
+from tests.fake_backend import FakeCubeBackend, fake_suction_env
 
 H = 16
 
@@ -25,7 +25,7 @@ def _agents(m, momentum=0.0, lr=0.05):
     torch.manual_seed(0)
     return [
         PixelDQNAgent(SuctionNet("lite", heightmap_size=H, lite_width=4),
-                      action_spec=StandInSuctionEnv(H).action_spec, lr=lr, momentum=momentum,
+                      action_spec=fake_suction_env(H).action_spec, lr=lr, momentum=momentum,
                       batch_size=2, replay_capacity=50)
         for _ in range(m)
     ]
@@ -52,7 +52,7 @@ def test_iteration_applies_consensus_formula(order):
     topo = make_topology("star", m)
     w = topo.mixing_matrix.to(torch.float32)
     mixer = ConsensusMixer([a.net for a in agents], topo)
-    loop = CSARLoop(agents, envs=[StandInSuctionEnv(H) for _ in range(m)],
+    loop = CSARLoop(agents, envs=[fake_suction_env(H) for _ in range(m)],
                     names=["sim0", "sim1", "real"], mixer=mixer, order=order)
     loop.reset(seed=3)
     for _ in range(3):
@@ -71,7 +71,7 @@ def test_iteration_applies_consensus_formula(order):
 
 def test_no_mixer_means_independent_sgd():
     agents = _agents(2, lr=0.05)
-    loop = CSARLoop(agents, envs=[StandInSuctionEnv(H), StandInSuctionEnv(H)],
+    loop = CSARLoop(agents, envs=[fake_suction_env(H), fake_suction_env(H)],
                     names=["sim0", "real"])
     loop.reset(seed=0)
     psi = [_flat_params(a) for a in agents]
@@ -84,7 +84,7 @@ def test_no_mixer_means_independent_sgd():
 def test_shared_replay_one_agent_two_envs():
     (agent,) = _agents(1)
     layout = robot_layout("shared_replay", 2)
-    loop = CSARLoop([agent], envs=[StandInSuctionEnv(H) for _ in layout.names],
+    loop = CSARLoop([agent], envs=[fake_suction_env(H) for _ in layout.names],
                     names=layout.names, agent_of_env=layout.agent_of_env)
     loop.reset(seed=0)
     out = loop.step()
@@ -122,18 +122,27 @@ def test_metrics():
         tr.update("sim0", True)
 
 
-class _FaultyEnv(StandInSuctionEnv):
-    """Raises a robot fault in the scene reset once, like RealUR5Env's 'no free spot'."""
+class _FaultyBackend(FakeCubeBackend):
+    """Raises a robot fault in a scene reset once, like RealUR5Env's 'no free spot'."""
 
     faults = 1
 
-    def _reset(self, td=None):
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.resets = 0
+
+    def reset_scene(self):
         from csar_torchrl.envs.real.interfaces import HardwareError
 
-        if self._t > 0 and _FaultyEnv.faults > 0:
-            _FaultyEnv.faults -= 1
+        self.resets += 1
+        if self.resets > 1 and _FaultyBackend.faults > 0:
+            _FaultyBackend.faults -= 1
             raise HardwareError("no free spot left in the workspace to put an object down.")
-        return super()._reset(td)
+        super().reset_scene()
+
+
+def _faulty_env(seed=0):
+    return fake_suction_env(H, max_steps=2, seed=seed, backend=_FaultyBackend)
 
 
 def test_robot_fault_rebuilds_env_and_retries_pick():
@@ -144,9 +153,9 @@ def test_robot_fault_rebuilds_env_and_retries_pick():
 
     def factory(seed):
         built.append(seed)
-        return _FaultyEnv(H, max_steps=2, seed=seed)
+        return _faulty_env(seed)
 
-    _FaultyEnv.faults = 1
+    _FaultyBackend.faults = 1
     loop = CSARLoop([agent], envs=[factory(0)], names=["real"], env_factories=[factory],
                     recover_from=(HardwareError,))
     loop.reset(seed=0)
@@ -154,8 +163,8 @@ def test_robot_fault_rebuilds_env_and_retries_pick():
         outs = [loop.step() for _ in range(4)]  # the episode ends at step 2 -> faulty reset
     assert loop.num_recoveries == 1 and len(built) == 2 and len(outs) == 4
     assert len(agent.replay_buffer) == 4  # the faulted pick was retried, not lost
-    _FaultyEnv.faults = 1
-    strict = CSARLoop([agent], envs=[_FaultyEnv(H, max_steps=2)], names=["real"])
+    _FaultyBackend.faults = 1
+    strict = CSARLoop([agent], envs=[_faulty_env()], names=["real"])
     strict.reset(seed=0)
     with pytest.raises(HardwareError):
         for _ in range(4):
@@ -168,7 +177,7 @@ def test_target_copies_the_mixed_parameters(order):
     torch.manual_seed(0)
     agents = [
         PixelDQNAgent(SuctionNet("lite", heightmap_size=H, lite_width=4),
-                      action_spec=StandInSuctionEnv(H).action_spec, lr=0.05, momentum=0.0,
+                      action_spec=fake_suction_env(H).action_spec, lr=0.05, momentum=0.0,
                       batch_size=2, replay_capacity=50, target_update_interval=1)
         for _ in range(3)
     ]
@@ -177,7 +186,7 @@ def test_target_copies_the_mixed_parameters(order):
             for p in a.net.parameters():
                 p.add_(0.1 * k * torch.randn_like(p))
     mixer = ConsensusMixer([a.net for a in agents], make_topology("star", 3))
-    loop = CSARLoop(agents, envs=[StandInSuctionEnv(H) for _ in range(3)],
+    loop = CSARLoop(agents, envs=[fake_suction_env(H) for _ in range(3)],
                     names=["sim0", "sim1", "real"], mixer=mixer, order=order)
     loop.reset(seed=1)
     loop.step()

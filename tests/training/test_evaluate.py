@@ -32,11 +32,11 @@ from csar_torchrl.training.evaluate import (
     make_baselines,
     wilson_interval,
 )
-from tests.training.standin_env import StandInSuctionEnv
+from tests.fake_backend import FakeCubeBackend, fake_suction_env
 
 REPO = Path(__file__).resolve().parents[2]
 CSAR_CONFIG = REPO / "recipes" / "config" / "csar"
-STANDIN = "tests.training.standin_env.StandInSuctionEnv"
+FAKE_SIM, FAKE_REAL = "tests.fake_backend.fake_sim_env", "tests.fake_backend.fake_real_env"
 SIM32 = dict(heightmap_size=32, heightmap_resolution=0.014, camera="orthographic",
              motion="kinematic", num_objects=4)
 
@@ -65,25 +65,26 @@ def test_heldout_seeds_are_disjoint_from_every_training_seed():
     assert len(set().union(*map(set, streams))) == 600  # streams never overlap either
 
 
-class _SeedLog(StandInSuctionEnv):
-    def __init__(self, *a, **kw):
-        super().__init__(*a, **kw)
+class _SeedLog(FakeCubeBackend):
+    def __init__(self, **kw):
+        super().__init__(**kw)
         self.seeds: list[int] = []
 
-    def _set_seed(self, seed):
+    def seed(self, seed):
         self.seeds.append(int(seed))
-        super()._set_seed(seed)
+        super().seed(seed)
 
 
 def test_evaluation_never_runs_on_a_training_scene():
     """The old evaluate_greedy seeded its env with derive_seed(seed, 0, 0): the first scene
     robot 0 trains on."""
-    env = _SeedLog(16)
+    env = fake_suction_env(16, backend=_SeedLog)
     agent = PixelDQNAgent(SuctionNet("lite", heightmap_size=16, lite_width=4),
                           action_spec=env.action_spec)
     out = evaluate_greedy(agent, env, num_picks=7, seed=0)
-    assert len(out) == 7 and env.seeds
-    assert derive_seed(0, 0, 0) not in env.seeds and all(is_heldout_seed(s) for s in env.seeds)
+    seeds = env.backend.seeds
+    assert len(out) == 7 and seeds
+    assert derive_seed(0, 0, 0) not in seeds and all(is_heldout_seed(s) for s in seeds)
     with pytest.raises(ValueError, match="may be training seeds"):
         evaluate_policy(agent, env, seeds=[derive_seed(0, 0, 0)])
 
@@ -100,7 +101,7 @@ class _Fixed:
 
 
 def test_retry_rate_counts_repeated_failed_pixels_and_scenes_give_the_spread():
-    env = StandInSuctionEnv(16, num_objects=1, cube_px=2, max_steps=50)
+    env = fake_suction_env(16, num_objects=1, cube_px=2, max_steps=50)
     res = evaluate_policy(_Fixed(0), env, num_scenes=4, picks_per_scene=5)
     s = res.summary()
     assert s["num_picks"] == 20 and s["num_scenes"] == 4
@@ -136,7 +137,7 @@ def test_oracle_and_heuristic_on_the_same_sim_scenes():
     finally:
         env.close()
     with pytest.raises(ValueError, match="needs a simulated cell"):
-        GroundTruthOracle(StandInSuctionEnv(16))
+        GroundTruthOracle(fake_suction_env(16))
 
 
 def _fake_run(tmp_path: Path) -> tuple[Path, PixelDQNAgent]:
@@ -185,7 +186,7 @@ def test_load_policy_deploys_the_greedy_agent_and_the_cells_smoke(tmp_path):
 
 def _standin_cfg(tmp_path):
     return compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=[
-        f"env.sim._target_={STANDIN}", "+env.sim.cube_px=10", f"env.real._target_={STANDIN}",
+        f"env.sim._target_={FAKE_SIM}", "+env.sim.cube_px=10", f"env.real._target_={FAKE_REAL}",
         "+env.real.cube_px=10", "pretrain.level=null", "total_steps=6", "checkpoint.every=3",
         "num_sim=1", "logger.backend=none", f"runs_root={tmp_path}"])
 
@@ -211,7 +212,7 @@ def test_frozen_eval_hook_during_training_leaves_training_unchanged(tmp_path):
 
 
 def test_policy_module_is_put_in_eval_mode_and_restored():
-    env = StandInSuctionEnv(16)
+    env = fake_suction_env(16)
     net = SuctionNet("lite", heightmap_size=16, lite_width=4)
     from csar_torchrl.modules import make_q_actor
 

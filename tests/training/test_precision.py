@@ -14,7 +14,7 @@ from csar_torchrl.modules import InferenceCopy, SuctionNet, bf16_support, resolv
 from csar_torchrl.modules import precision as precision_mod
 from csar_torchrl.training import PixelDQNAgent
 from csar_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
-from tests.data.standin_env import CubeStandInEnv
+from tests.fake_backend import fake_suction_env
 
 H = 32
 
@@ -63,7 +63,7 @@ def _floating(obj):
 
 
 def test_bf16_agent_trains_with_fp32_master_grads_and_optimizer_state():
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     torch.manual_seed(0)
     agent = _agent(env, "bf16", momentum=0.9)
     assert agent.precision == "bf16" and agent.compute_dtype == torch.bfloat16
@@ -86,7 +86,7 @@ def test_bf16_agent_trains_with_fp32_master_grads_and_optimizer_state():
 
 
 def test_bf16_q_map_matches_fp32_within_bf16_rounding():
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     torch.manual_seed(0)
     a32 = _agent(env, "fp32")
     a16 = _agent(env, "bf16")
@@ -107,7 +107,7 @@ def test_bf16_q_map_matches_fp32_within_bf16_rounding():
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_acting_copy_follows_optimizer_steps_mixes_and_loads(precision):
     """The acting copy must never lag behind the master net (a stale copy fails here)."""
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     torch.manual_seed(0)
     agents = [_agent(env, precision, lr=0.05, momentum=0.0) for _ in range(2)]
     with torch.no_grad():  # make the two agents clearly different before mixing
@@ -143,7 +143,7 @@ def test_acting_copy_follows_optimizer_steps_mixes_and_loads(precision):
 
 
 def test_checkpoints_stay_fp32(tmp_path):
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     agent = _agent(env, "bf16")
     _play(agent, env, env.reset(), 3)
     path = tmp_path / "agent.pt"
@@ -191,7 +191,7 @@ def test_inference_copy_folds_batchnorm_of_the_paper_net():
 def test_auto_picks_bf16_only_where_the_cpu_has_it(monkeypatch, caplog, flags, expected):
     monkeypatch.setattr(precision_mod, "_cpu_flags", lambda: set(flags))
     with caplog.at_level(logging.INFO, logger="csar_torchrl.modules.precision"):
-        agent = _agent(CubeStandInEnv(H), "auto")
+        agent = _agent(fake_suction_env(H), "auto")
     assert agent.precision == expected
     assert agent.acting_net.dtype == (torch.bfloat16 if expected == "bf16" else torch.float32)
     assert f"-> {expected}" in caplog.text and "precision='auto'" in caplog.text
@@ -214,11 +214,11 @@ def test_auto_on_cuda_checks_native_bf16(monkeypatch, capability, native):
 
 def test_bad_precision_is_explained():
     with pytest.raises(ValueError, match="precision must be one of"):
-        _agent(CubeStandInEnv(H), "fp16")
+        _agent(fake_suction_env(H), "fp16")
 
 
 def test_act_in_train_mode_uses_the_master_net():
-    env = CubeStandInEnv(H)
+    env = fake_suction_env(H)
     agent = _agent(env, "bf16", act_in_eval_mode=False)
     assert agent.acting_net is None
     stats = agent.net.head[0].running_mean.clone()
@@ -240,7 +240,7 @@ def test_config_key_agent_precision_reaches_the_agents(monkeypatch):
     cfg = OmegaConf.load(root / "csar" / "config.yaml")
     cfg.net.heightmap_size = H
     cfg.agent.precision = "bf16"
-    (agent,) = build_agents(cfg, CubeStandInEnv(H).action_spec, 1)
+    (agent,) = build_agents(cfg, fake_suction_env(H).action_spec, 1)
     assert agent.precision == "bf16" and agent.config["precision"] == "bf16"
     # pre-training caches: an fp32 run keeps the key it had before agent.precision existed
     monkeypatch.setattr(precision_mod, "_cpu_flags", lambda: set())
