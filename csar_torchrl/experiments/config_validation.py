@@ -15,18 +15,16 @@ with any new option.
 
 Examples:
     >>> from omegaconf import OmegaConf
-    >>> validate_recipe_config("ablate_num_sim", OmegaConf.create(
-    ...     {"seeds": [0], "num_sims": [1, 2.5], "csar_preset": "smoke", "csar_overrides": [],
-    ...      "out_dir": "runs"}))
+    >>> validate_recipe_config("novel_objects", OmegaConf.create({"seeds": [0, 2.5]}))
     Traceback (most recent call last):
     ...
     csar_torchrl.experiments.config_rules.ConfigError: invalid config:
-      num_sims=[1, 2.5]: item 1 (2.5) must be an integer >= 1
+      seeds=[0, 2.5]: item 1 (2.5) must be an integer >= 0
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from omegaconf import DictConfig
@@ -44,7 +42,7 @@ from csar_torchrl.experiments.config_rules import (
     validate_config,
 )
 
-__all__ = ["SCHEMAS", "validate_recipe_config", "validate_study_variants"]
+__all__ = ["SCHEMAS", "ConfigError", "validate_recipe_config"]
 
 
 # ---------------------------------------------------------------------------- schemas
@@ -238,16 +236,6 @@ SCHEMAS = _Schemas({
     "csar": _csar_schema,
     "csar_distributed": _distributed_schema,
     "pretrain_sim": _pretrain_sim_schema,
-    "ablate_num_sim": lambda: {**_study_common(), "num_sims": ListOf(Int(1), min_len=1)},
-    "ablate_pretrain": lambda: {**_study_common(),
-                                "levels": ListOf(Float(**_FRACTION), min_len=1)},
-    "ablate_topology": lambda: {**_study_common(),
-                                "topologies": ListOf(Choice("complete", "star", "ring", "line",
-                                                            "empty"), min_len=1),
-                                "orders": ListOf(Choice("cta", "atc"), min_len=1)},
-    "sim_to_real": lambda: {**_study_common(),
-                            "strategies": ListOf(Choice("sim_to_real", "sim_and_real",
-                                                        "shared_replay"), min_len=1)},
     "novel_objects": lambda: {**_study_common(), "train_run": Str(null=True),
                               "object_sets": ListOf(Str(), min_len=1), "object_set_key": Str(),
                               "eval_env": Choice("real", "sim", "auto"), "num_picks": Int(1),
@@ -281,29 +269,3 @@ def validate_recipe_config(recipe: str, cfg: Mapping[str, Any] | DictConfig) -> 
     if recipe not in SCHEMAS.names():
         raise ValueError(f"no config schema for recipe {recipe!r}; known: {SCHEMAS.names()}.")
     validate_config(cfg, SCHEMAS[recipe], checks=CHECKS.get(recipe, ()))
-
-
-def validate_study_variants(
-    config_dir: Any,
-    variants: Mapping[str, Sequence[str]],
-    *,
-    seeds: Sequence[int],
-    preset: str,
-    overrides: Sequence[str] = (),
-) -> None:
-    """Validates the ``csar`` config of every variant x seed of a study before any run starts.
-
-    Raises:
-        ConfigError: naming the variant and the bad keys.
-    """
-    from csar_torchrl.experiments.studies import compose_csar_config
-
-    for label, extra in variants.items():
-        for seed in seeds:
-            cfg = compose_csar_config(config_dir, preset=preset,
-                                      overrides=[*overrides, *extra, f"seed={seed}"])
-            try:
-                validate_recipe_config("csar", cfg)
-            except ConfigError as err:
-                raise ConfigError(f"study variant {label!r} (seed {seed}): {err}") from err
-

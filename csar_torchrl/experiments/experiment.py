@@ -334,7 +334,10 @@ def ensure_pretrained(cfg: DictConfig, level: float) -> tuple[dict[str, Any], di
     path = level_path(cache, level)
     cache.mkdir(parents=True, exist_ok=True)
     with open(cache.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # one pre-training per cache key at a time
+        # one pre-training per cache key at a time: the cache is shared by every job of a study
+        # (and by studies running at once in other processes); hydra's multirun has no lock
+        # across jobs or processes, so this file lock stays
+        fcntl.flock(lock, fcntl.LOCK_EX)
         if not path.is_file():
             resume = has_checkpoint(cache)  # else an unfinished one without a checkpoint: anew
             prepare_run_dir(cache, recipe="pretrain", resume=resume, overwrite=not resume)

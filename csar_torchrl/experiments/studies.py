@@ -1,23 +1,38 @@
-"""Multi-seed studies (the paper's experiments and the ablations): run, aggregate, plot.
+"""Multi-seed studies (the paper's experiments and the ablations): hydra multiruns and their report.
 
-A study is a list of variants (a label and a few config overrides of the ``csar`` recipe) times a
-list of seeds. Every (variant, seed) is one :func:`~csar_torchrl.training.run_experiment` in
-``<out_dir>/<variant>/seed<k>/``; a finished one (``metrics.json`` present) is skipped and an
-interrupted one resumed, so a study can be stopped and restarted. The study writes
-``<out_dir>/<name>.json`` (every run's summary + per-variant aggregates + the machine),
-``<name>.csv`` (one row per run) and ``<name>.png`` (the real robot's windowed success against
-step: mean, +-1 std and min-max over seeds).
+A study is a hydra ``--multirun`` of the ordinary ``csar`` recipe: one job a (variant, seed), each
+writing its normal run folder (``config.yaml``, ``metrics.json``, ``frozen_eval.json`` when
+``frozen_eval.every > 0``, ...) under hydra's sweep folder ``<hydra.sweep.dir>/<job number>/``.
+The ablations are configs of that recipe (``recipes/config/csar/study/<name>.yaml``: the sweep in
+``hydra.sweeper.params``, the sweep folder, and a :class:`StudyReport` callback)::
+
+    python recipes/csar.py --multirun +study=num_sim                 # 1/2/3/5/7 sim x 3 seeds
+    python recipes/csar.py --multirun seed=0,1 num_sim=1,3           # any sweep of any key
+    python recipes/study_report.py runs/csar/multirun-<timestamp>    # its report
+
+:func:`study_report` reads the finished run folders, groups them by the swept keys (read from
+hydra's ``multirun.yaml``, else the config keys whose values differ between the runs; ``seed`` is
+the repetition) and writes ``<name>.json`` (every run's summary + per-variant aggregates + the
+machine), ``<name>.csv`` (one row per run) and ``<name>.png`` (the main robot's windowed success
+against step: mean, +-1 std and min-max over seeds). Where the runs evaluated their frozen
+greedy policy, the headline is the real steps until it reaches the threshold (80 %), per
+evaluated cell, beside the online windowed one.
+
+Restart: re-launching a study with ``hydra.sweep.dir=<its folder>`` skips its finished jobs,
+resumes those with a checkpoint and starts the others over (:func:`continue_multirun_job`; the
+job folders must hold the same configs). Hydra has no lock across processes: two multiruns must
+not share a sweep folder (split a sweep over processes by its values instead, and report the
+folders together). The one cache shared by concurrent jobs, the sim pre-training, keeps its own
+file lock (:func:`~csar_torchrl.experiments.experiment.ensure_pretrained`).
 """
 
 from __future__ import annotations
 
 import csv
-import fcntl
 import json
 import os
 import platform
 import re
-import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -25,14 +40,37 @@ from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf, open_dict
 
-from csar_torchrl.experiments.experiment import run_experiment
+from csar_torchrl.experiments.frozen_eval import steps_to_frozen_threshold
 from csar_torchrl.experiments.plotting import plot_seed_curves
-from csar_torchrl.experiments.run_dir import write_json
+from csar_torchrl.experiments.run_dir import (
+    RESUME_OPERATIONAL,
+    check_resume_config,
+    flatten_config,
+    has_checkpoint,
+    hydra_output_dir,
+    write_json,
+)
 from csar_torchrl.training.metrics import windowed_success
 
-__all__ = ["aggregate_runs", "compose_csar_config", "format_study", "machine_info", "run_study"]
+__all__ = [
+    "StudyReport",
+    "aggregate_runs",
+    "compose_csar_config",
+    "continue_multirun_job",
+    "format_study",
+    "load_runs",
+    "machine_info",
+    "study_report",
+    "swept_keys",
+    "variant_label",
+]
+
+#: labels of the strategies in study tables
+STRATEGY_LABELS = {"sim_to_real": "sim-to-real (real alone)", "sim_and_real": "sim-and-real (CSAR)",
+                   "shared_replay": "shared replay (1 agent)", "sim_only": "sim only"}
 
 
 def compose_csar_config(
@@ -40,9 +78,9 @@ def compose_csar_config(
 ) -> DictConfig:
     """The ``csar`` recipe's config (``config.yaml`` + ``preset/<preset>.yaml`` + overrides).
 
-    Plain OmegaConf merging (no Hydra defaults machinery), so ablation recipes can build many
-    variants of it from inside their own ``@hydra.main``. Overrides are ``key=value`` strings;
-    a leading ``+`` is accepted and ignored.
+    Plain OmegaConf merging (no Hydra defaults machinery), so other recipes and benchmarks can
+    build csar configs from inside their own ``@hydra.main``. Overrides are ``key=value``
+    strings; a leading ``+`` is accepted and ignored.
     """
     config_dir = Path(config_dir)
     base = OmegaConf.load(config_dir / "config.yaml")
@@ -75,6 +113,182 @@ def machine_info() -> dict[str, Any]:
             "python": platform.python_version(), "torch_threads": torch.get_num_threads()}
 
 
+# ----------------------------------------------------------------------------- the jobs
+def continue_multirun_job(cfg: DictConfig) -> tuple[DictConfig, dict[str, Any] | None]:
+    """A ``--multirun`` job whose folder already holds a run: skip, resume or start it over.
+
+    A study re-launched with ``hydra.sweep.dir=<its folder>`` finds its jobs' folders again
+    (``<sweep dir>/<job number>``): a finished one (``metrics.json``) is skipped (its summary is
+    returned), one with a checkpoint is resumed (``resume=true``), any other is started over
+    (``overwrite=true``). Outside a multirun, with an explicit ``run_dir``, ``resume`` or
+    ``overwrite``, or in a fresh folder, ``cfg`` is returned unchanged.
+
+    Returns:
+        ``(cfg, summary)``: the config to run (``summary`` is ``None``), or the finished run's
+        summary (then nothing is to run).
+
+    Raises:
+        csar_torchrl.experiments.run_dir.ConfigChangedError: the folder holds a run of another
+            config (e.g. another sweep re-launched into this sweep folder).
+    """
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    if (not HydraConfig.initialized() or HydraConfig.get().mode != RunMode.MULTIRUN
+            or cfg.get("run_dir") is not None or cfg.get("resume") or cfg.get("overwrite")):
+        return cfg, None
+    out = hydra_output_dir()
+    if out is None or not (out / "config.yaml").is_file():
+        return cfg, None
+    check_resume_config(out, cfg, allow=cfg.get("resume_allow_changes") or ())
+    if (out / "metrics.json").is_file():
+        print(f"{out}: finished run, skipped", flush=True)
+        return cfg, json.loads((out / "metrics.json").read_text())
+    cfg = cfg.copy()
+    with open_dict(cfg):
+        if has_checkpoint(out):
+            cfg.resume = True
+        else:
+            cfg.overwrite = True
+    return cfg, None
+
+
+class StudyReport(Callback):
+    """Hydra callback: writes the study report when a multirun has finished.
+
+    Set in a study config (``recipes/config/csar/study/*.yaml``)::
+
+        hydra:
+          callbacks:
+            study_report:
+              _target_: csar_torchrl.experiments.studies.StudyReport
+              name: csar_num_sim
+              title: "CSAR: number of sim agents"
+
+    Hydra skips ``on_multirun_end`` when a job failed; then run
+    ``python recipes/study_report.py <sweep dir>`` (the report lists the failed runs).
+
+    Keyword Args:
+        name: file stem of the results (``<sweep dir>/<name>.{json,csv,png}``).
+        title: plot title.
+    """
+
+    def __init__(self, *, name: str = "study", title: str = "") -> None:
+        self.name, self.title = str(name), str(title)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        """Reports the sweep folder ``config.hydra.sweep.dir``."""
+        results = study_report([config.hydra.sweep.dir], name=self.name, title=self.title)
+        print(format_study(results), flush=True)
+
+
+# ----------------------------------------------------------------------------- reading runs
+def _run_folders(root: Path) -> list[Path]:
+    """``root`` if it is a run folder, else its sub-folders holding a run (job-number order)."""
+    if (root / "config.yaml").is_file():
+        return [root]
+    subs = [p for p in root.iterdir() if p.is_dir() and (p / "config.yaml").is_file()]
+    return sorted(subs, key=lambda p: (0, int(p.name), "") if p.name.isdigit() else (1, 0, p.name))
+
+
+def _frozen(run_dir: Path, summary: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The main robot's frozen evaluations: steps to the threshold and final success per cell."""
+    path = run_dir / "frozen_eval.json"
+    if not path.is_file():
+        return None
+    data = json.loads(path.read_text())
+    hist = data.get("history", {}).get(summary["main"])
+    if not hist:
+        return None
+    threshold = float(data.get("threshold", summary["threshold"]))
+    cells = list(hist[-1]["cells"])
+    return {"robot": summary["main"], "every": data.get("every"), "threshold": threshold,
+            "num_picks": data.get("num_picks"),
+            "steps_to_threshold": {c: steps_to_frozen_threshold(hist, c, threshold=threshold)
+                                   for c in cells},
+            "final_success": {c: hist[-1]["cells"][c]["success"] for c in cells},
+            "steps": [int(e["step"]) for e in hist]}
+
+
+def load_runs(dirs: Sequence[str | os.PathLike]) -> list[dict[str, Any]]:
+    """Every run folder under ``dirs`` (run folders or hydra sweep folders).
+
+    Returns:
+        One dict a run: ``run_dir``, ``config`` (flattened ``config.yaml``), ``summary``
+        (``metrics.json``, ``None`` for a failed or unfinished run) and ``frozen`` (from
+        ``frozen_eval.json``, ``None`` without frozen evaluations).
+    """
+    runs = []
+    for root in dirs:
+        root = Path(root)
+        if not root.is_dir():
+            raise FileNotFoundError(f"no folder {root}")
+        for run_dir in _run_folders(root):
+            flat = flatten_config(OmegaConf.to_container(OmegaConf.load(run_dir / "config.yaml")))
+            metrics = run_dir / "metrics.json"
+            summary = json.loads(metrics.read_text()) if metrics.is_file() else None
+            frozen = _frozen(run_dir, summary) if summary is not None else None
+            runs.append({"run_dir": str(run_dir), "config": flat, "summary": summary,
+                         "frozen": frozen})
+    return runs
+
+
+def swept_keys(sweep_dir: str | os.PathLike) -> list[str]:
+    """The keys a hydra multirun swept, in sweep order (``hydra.sweeper.params``, then the
+    command line's sweeps), from ``<sweep_dir>/multirun.yaml``; ``[]`` without that file."""
+    path = Path(sweep_dir) / "multirun.yaml"
+    if not path.is_file():
+        return []
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    hydra_cfg = OmegaConf.load(path).hydra
+    params = hydra_cfg.sweeper.get("params")
+    params = OmegaConf.to_container(params, resolve=False) if params is not None else {}
+    args = [f"{k}={v}" for k, v in params.items()]
+    args += list(OmegaConf.to_container(hydra_cfg.overrides.task, resolve=False))
+    keys: list[str] = []
+    for ov in OverridesParser.create().parse_overrides(args):
+        if ov.is_sweep_override() and ov.key_or_group not in keys:
+            keys.append(ov.key_or_group)
+    return keys
+
+
+def _differing_keys(configs: Sequence[Mapping[str, Any]]) -> list[str]:
+    keys = sorted(set().union(*configs)) if configs else []
+    missing = object()
+    return [k for k in keys if len({json.dumps(c.get(k, missing), default=str, sort_keys=True)
+                                    for c in configs}) > 1]
+
+
+def variant_label(values: Mapping[str, Any]) -> str:
+    """A variant's label from its swept values (the labels of the paper's studies).
+
+    Examples:
+        >>> variant_label({"num_sim": 3})
+        '3 sim + 1 real'
+        >>> variant_label({"consensus.topology": "star", "consensus.order": "cta"})
+        'star CTA'
+        >>> variant_label({"pretrain.level": 0.5, "agent.lr": 0.001})
+        'pre-trained to 0.5, agent.lr=0.001'
+    """
+    values = dict(values)
+    parts = []
+    if "consensus.topology" in values or "consensus.order" in values:
+        topo, order = values.pop("consensus.topology", None), values.pop("consensus.order", None)
+        parts.append(" ".join(str(v) for v in (topo, order.upper() if order else None) if v))
+    for key, v in values.items():
+        if key == "num_sim":
+            parts.append(f"{v} sim + 1 real")
+        elif key == "pretrain.level":
+            parts.append("from scratch" if v is None else f"pre-trained to {float(v):g}")
+        elif key == "strategy":
+            parts.append(STRATEGY_LABELS.get(v, str(v)))
+        else:
+            parts.append(f"{key}={v}")
+    return ", ".join(parts) or "all runs"
+
+
+# ----------------------------------------------------------------------------- aggregates
 def _stats(values: Sequence[float]) -> dict[str, float | None]:
     if not values:
         return {"mean": None, "std": None, "min": None, "max": None}
@@ -83,162 +297,191 @@ def _stats(values: Sequence[float]) -> dict[str, float | None]:
             "max": float(a.max())}
 
 
+def _steps_stats(reached: Sequence[int | None], lengths: Sequence[int]) -> dict[str, Any]:
+    hit = [r for r in reached if r is not None]
+    return {"per_seed": list(reached), "reached": f"{len(hit)}/{len(reached)}",
+            "reached_stats": _stats(hit),
+            "censored": _stats([r if r is not None else n
+                                for r, n in zip(reached, lengths, strict=True)])}
+
+
 def aggregate_runs(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str, Any]:
     """Per-variant aggregates of run summaries: steps to threshold and final success of the
     main robot over seeds (a seed that never reaches the threshold counts as ``None`` and as
-    its run length in ``steps_to_threshold_censored``)."""
+    its run length in ``steps_to_threshold_censored``).
+
+    A summary with a ``frozen`` entry (see :func:`load_runs`) adds ``frozen_steps_to_threshold``
+    (per evaluated cell: per seed, seeds reaching it, stats over those, censored stats) and
+    ``frozen_final_success`` (per cell) over the seeds that have it.
+    """
     out = {}
     for label, summaries in runs.items():
         reached = [s["steps_to_threshold"][s["main"]] for s in summaries]
-        hit = [r for r in reached if r is not None]
-        censored = [r if r is not None else s["steps"]
-                    for r, s in zip(reached, summaries, strict=True)]
+        agg = _steps_stats(reached, [s["steps"] for s in summaries])
         out[label] = {
             "seeds": [s["seed"] for s in summaries],
             "steps_to_threshold": reached,
-            "reached": f"{len(hit)}/{len(reached)}",
-            "steps_to_threshold_reached": _stats(hit),
-            "steps_to_threshold_censored": _stats(censored),
+            "reached": agg["reached"],
+            "steps_to_threshold_reached": agg["reached_stats"],
+            "steps_to_threshold_censored": agg["censored"],
             "final_success": _stats([s["final_success"][s["main"]] for s in summaries]),
             "mean_success": _stats([float(np.mean(s["history"][s["main"]])) for s in summaries]),
             "wall_time_s": _stats([s["wall_time_s"] for s in summaries]),
         }
+        frozen = [s for s in summaries if s.get("frozen")]
+        if frozen:
+            cells = list(dict.fromkeys(c for s in frozen
+                                       for c in s["frozen"]["steps_to_threshold"]))
+            out[label]["frozen_seeds"] = [s["seed"] for s in frozen]
+            out[label]["frozen_steps_to_threshold"] = {
+                c: _steps_stats([s["frozen"]["steps_to_threshold"].get(c) for s in frozen],
+                                [s["steps"] for s in frozen]) for c in cells}
+            out[label]["frozen_final_success"] = {
+                c: _stats([s["frozen"]["final_success"][c] for s in frozen
+                           if c in s["frozen"]["final_success"]]) for c in cells}
     return out
 
 
-def _run_one(config_dir, preset, overrides, seed, run_dir, recipe) -> dict[str, Any]:
-    """One (variant, seed): reuse its metrics.json, resume it, or run it; errors are recorded."""
-    metrics = run_dir / "metrics.json"
-    if metrics.is_file():
-        return json.loads(metrics.read_text())
-    resume = (run_dir / "checkpoints" / "LATEST").is_file()
-    cfg = compose_csar_config(config_dir, preset=preset, overrides=[
-        *overrides, f"seed={seed}", f"run_dir={run_dir}", f"resume={str(resume).lower()}",
-        f"overwrite={str(not resume).lower()}"])  # no checkpoint: an interrupted run starts anew
-    try:
-        return run_experiment(cfg, recipe=recipe)
-    except RuntimeError as err:  # e.g. a pre-training level never reached, a robot fault
-        print(f"run {run_dir} failed: {type(err).__name__}: {err}", file=sys.stderr, flush=True)
-        return {"error": f"{type(err).__name__}: {err}"}
-
-
-def run_study(
-    name: str,
-    variants: Mapping[str, Sequence[str]],
+def study_report(
+    dirs: Sequence[str | os.PathLike],
     *,
-    config_dir: str | os.PathLike,
-    seeds: Sequence[int],
-    out_dir: str | os.PathLike,
-    preset: str = "default",
-    overrides: Sequence[str] = (),
+    name: str = "study",
+    out_dir: str | os.PathLike | None = None,
     title: str = "",
-    recipe: str = "csar",
-    runs_dir: str | os.PathLike | None = None,
+    by: Sequence[str] | None = None,
 ) -> dict[str, Any]:
-    """Runs every variant x seed, then writes ``<name>.json/.csv/.png`` into ``out_dir``.
+    """Groups the run folders under ``dirs`` into variants and writes ``<name>.json/.csv/.png``.
 
     Args:
-        name: file stem of the results.
-        variants: label -> overrides of the csar config for that variant.
+        dirs: hydra sweep folders (``<hydra.sweep.dir>``) and/or run folders.
 
     Keyword Args:
-        config_dir: ``recipes/config/csar``.
-        seeds: the seeds of every variant.
-        out_dir: where run folders and results go.
-        preset: the csar preset every variant starts from.
-        overrides: overrides applied to every variant (before the variant's own).
-        title: plot title.
-        recipe: run-folder recipe name.
-        runs_dir: if given, run folders are ``<runs_dir>/<overrides>/seed<k>`` (named by the
-            variant's overrides), so studies sharing a variant (e.g. 3 sim + 1 real at
-            pre-training 0.5) share its runs; default ``<out_dir>/<label>/seed<k>``.
+        name: file stem of the results.
+        out_dir: where the results go (default: the first of ``dirs``).
+        title: plot title (default ``name``).
+        by: the keys that make a variant (default: the keys the multiruns swept, from their
+            ``multirun.yaml``, else the config keys whose values differ between the runs;
+            ``seed`` and the operational keys are never variant keys).
 
     Returns:
         The results dict written to ``<name>.json``.
+
+    Raises:
+        FileNotFoundError: a folder is missing or holds no run.
     """
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    jobs = []
-    for label, var in variants.items():
-        for seed in seeds:
-            name_ = ",".join(sorted(var)) if runs_dir is not None else label
-            run_dir = (Path(runs_dir) if runs_dir is not None else out_dir) / re.sub(
-                r"[^A-Za-z0-9_.,=-]+", "_", name_) / f"seed{seed}"
-            jobs.append((label, var, seed, run_dir))
-    done: dict[Path, dict[str, Any]] = {}
-    # two passes: first skip runs another process is running (its lock is held), then wait
-    for blocking in (False, True):
-        for _label, var, seed, run_dir in jobs:
-            if run_dir in done:
-                continue
-            run_dir.parent.mkdir(parents=True, exist_ok=True)
-            with open(run_dir.with_suffix(".lock"), "w") as lock:
-                try:
-                    fcntl.flock(lock, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
-                except BlockingIOError:
-                    continue
-                done[run_dir] = _run_one(config_dir, preset, [*overrides, *var], seed, run_dir,
-                                         recipe)
-    runs: dict[str, list[dict[str, Any]]] = {label: [] for label in variants}
+    runs = load_runs(dirs)
+    if not runs:
+        raise FileNotFoundError(f"no run folder (config.yaml) under {[str(d) for d in dirs]}")
+    ignore = {"seed", *RESUME_OPERATIONAL}
+    if by is None:
+        swept = list(dict.fromkeys(k for d in dirs for k in swept_keys(d)))
+        by = [k for k in swept if k not in ignore and any(k in r["config"] for r in runs)]
+        if not swept:
+            by = [k for k in _differing_keys([r["config"] for r in runs]) if k not in ignore]
+    by = [str(k) for k in by]
+    variants: dict[str, list[str]] = {}
+    grouped: dict[str, list[dict[str, Any]]] = {}
     errors = []
-    for label, _, seed, run_dir in jobs:
-        if "error" in done[run_dir]:
-            errors.append({"variant": label, "seed": seed, "error": done[run_dir]["error"]})
+    for run in runs:
+        values = {k: run["config"].get(k) for k in by}
+        label = variant_label(values)
+        variants.setdefault(label, [f"{k}={v}" for k, v in values.items()])
+        grouped.setdefault(label, [])
+        if run["summary"] is None:
+            why = "checkpoint, interrupted" if has_checkpoint(run["run_dir"]) else "no checkpoint"
+            errors.append({"variant": label, "seed": run["config"].get("seed"),
+                           "run_dir": run["run_dir"],
+                           "error": f"no metrics.json (failed or unfinished; {why})"})
         else:
-            runs[label].append(done[run_dir])
-    runs = {k: v for k, v in runs.items() if v}
+            grouped[label].append({**run["summary"], "run_dir": run["run_dir"],
+                                   **({"frozen": run["frozen"]} if run["frozen"] else {})})
+    grouped = {k: v for k, v in grouped.items() if v}
+    common = {k: v for k, v in runs[0]["config"].items()
+              if k not in by and k not in ignore and all(r["config"].get(k) == v for r in runs)}
+    out_dir = Path(out_dir if out_dir is not None else dirs[0])
+    out_dir.mkdir(parents=True, exist_ok=True)
     results = {
         "study": name,
-        "variants": {label: list(v) for label, v in variants.items()},
+        "dirs": [str(d) for d in dirs],
+        "variant_keys": by,
+        "variants": variants,
         "variant_order": list(variants),  # (json keys are sorted)
-        "seeds": list(seeds),
-        "preset": preset,
-        "overrides": list(overrides),
-        "aggregate": aggregate_runs(runs),
+        "seeds": sorted({r["config"].get("seed") for r in runs}, key=str),
+        "num_runs": len(runs),
+        "config": common,  # the config keys every run shares
+        "aggregate": aggregate_runs(grouped),
         "runs": {label: [{k: v for k, v in s.items() if k != "history"} | {
-            "real_success": s["history"][s["main"]]} for s in ss] for label, ss in runs.items()},
+            "real_success": s["history"][s["main"]]} for s in ss] for label, ss in grouped.items()},
         "errors": errors,
         "machine": machine_info(),
-        "study_wall_time_s": time.time() - t0,
+        "runs_wall_time_s": float(sum(s["wall_time_s"] for ss in grouped.values() for s in ss)),
+        "report_wall_time_s": time.time() - t0,
     }
     write_json(out_dir / f"{name}.json", results)
-    with open(out_dir / f"{name}.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["variant", "seed", "strategy", "num_sim", "pretrain_level", "topology",
-                    "order", "steps", "steps_to_threshold", "final_success", "mean_success",
-                    "wall_time_s"])
-        for label, ss in runs.items():
-            for s in ss:
-                main = s["main"]
-                w.writerow([label, s["seed"], s["strategy"], s["num_sim"],
-                            s.get("pretrained", {}).get("level", ""), s["topology"] or "",
-                            s["order"] or "", s["steps"], s["steps_to_threshold"][main] or "",
-                            f"{s['final_success'][main]:.4f}",
-                            f"{np.mean(s['history'][main]):.4f}", f"{s['wall_time_s']:.1f}"])
+    _write_csv(out_dir / f"{name}.csv", grouped, common.get("pretrain.level"))
     curves = {label: [windowed_success(s["history"][s["main"]], s["window"]) for s in ss]
-              for label, ss in runs.items()}
-    thr = next(iter(runs.values()))[0]["threshold"] if runs else 0.8
+              for label, ss in grouped.items()}
+    thr = next(iter(grouped.values()))[0]["threshold"] if grouped else 0.8
     plot_seed_curves(curves, out_dir / f"{name}.png", threshold=thr, title=title or name)
     return results
 
 
+def _write_csv(path: Path, grouped: Mapping[str, Sequence[Mapping[str, Any]]],
+               level: Any) -> None:
+    cells = list(dict.fromkeys(c for ss in grouped.values() for s in ss if s.get("frozen")
+                               for c in s["frozen"]["steps_to_threshold"]))
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["variant", "seed", "strategy", "num_sim", "pretrain_level", "topology",
+                    "order", "steps", "steps_to_threshold", "final_success", "mean_success",
+                    "wall_time_s", *(f"frozen_steps_to_threshold[{c}]" for c in cells),
+                    *(f"frozen_final_success[{c}]" for c in cells), "run_dir"])
+        for label, ss in grouped.items():
+            for s in ss:
+                main, fz = s["main"], s.get("frozen") or {}
+                steps_fz = fz.get("steps_to_threshold", {})
+                final_fz = fz.get("final_success", {})
+                w.writerow([label, s["seed"], s["strategy"], s["num_sim"],
+                            s.get("pretrained", {}).get("level", ""), s["topology"] or "",
+                            s["order"] or "", s["steps"], s["steps_to_threshold"][main] or "",
+                            f"{s['final_success'][main]:.4f}",
+                            f"{np.mean(s['history'][main]):.4f}", f"{s['wall_time_s']:.1f}",
+                            *("" if steps_fz.get(c) is None else steps_fz[c] for c in cells),
+                            *("" if c not in final_fz else f"{final_fz[c]:.4f}" for c in cells),
+                            s["run_dir"]])
+
+
+def _steps_cell(agg: Mapping[str, Any]) -> str:
+    st = agg["reached_stats"]
+    steps = "-" if st["mean"] is None else f"{st['mean']:.0f} +- {st['std']:.0f}"
+    return f"{steps} ({agg['reached']})"
+
+
 def format_study(results: Mapping[str, Any], *, markdown: bool = False) -> str:
-    """A printable table: variant, seeds reaching the threshold, steps to it, final success.
+    """A printable table: variant, frozen steps to the threshold per evaluated cell (when the
+    runs evaluated their frozen policy), seeds reaching the online threshold, steps to it, final
+    and mean online success.
 
     ``markdown=True`` gives a Markdown table (used for the README results tables).
     """
-    head = ["variant", "seeds at 80 %", "steps to 80 % (mean +- std, reached seeds)",
+    order = results.get("variant_order", list(results["aggregate"]))
+    labels = [v for v in order if v in results["aggregate"]]
+    cells = list(dict.fromkeys(c for v in labels for c in
+                               results["aggregate"][v].get("frozen_steps_to_threshold", {})))
+    head = ["variant", *(f"frozen steps to 80 % {c} (reached seeds)" for c in cells),
+            "seeds at 80 %", "steps to 80 % (mean +- std, reached seeds)",
             "steps to 80 % (per seed)", "final success", "mean success"]
     rows = []
-    order = results.get("variant_order", list(results["aggregate"]))
-    for label in [v for v in order if v in results["aggregate"]]:
+    for label in labels:
         a = results["aggregate"][label]
         st = a["steps_to_threshold_reached"]
         steps = "-" if st["mean"] is None else f"{st['mean']:.0f} +- {st['std']:.0f}"
         per = ", ".join("-" if v is None else str(v) for v in a["steps_to_threshold"])
+        fz = a.get("frozen_steps_to_threshold", {})
         fs, ms = a["final_success"], a["mean_success"]
-        rows.append([label, a["reached"], steps, per, f"{fs['mean']:.2f} +- {fs['std']:.2f}",
+        rows.append([label, *(_steps_cell(fz[c]) if c in fz else "n/a" for c in cells),
+                     a["reached"], steps, per, f"{fs['mean']:.2f} +- {fs['std']:.2f}",
                      f"{ms['mean']:.2f} +- {ms['std']:.2f}"])
     if markdown:
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

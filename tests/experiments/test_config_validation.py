@@ -14,7 +14,6 @@ from csar_torchrl.experiments.config_validation import (
     SCHEMAS,
     ConfigError,
     validate_recipe_config,
-    validate_study_variants,
 )
 
 REPO = Path(__file__).resolve().parents[2]
@@ -78,13 +77,10 @@ def test_bad_config_fails_before_any_pretraining_or_run_folder(tmp_path, monkeyp
     assert not (tmp_path / "runs").exists() and not (tmp_path / "pre").exists()
 
 
-def test_study_variants_are_checked_before_the_first_run():
-    variants = {"ok": ["num_sim=1"], "bad": ["checkpoint.every=0"]}
-    with pytest.raises(ConfigError, match="(?s)variant 'bad' .*checkpoint.every=0"):
-        validate_study_variants(CONFIGS / "csar", variants, seeds=[0], preset="smoke")
-    study = _compose("ablate_num_sim", "num_sims=[1,2.5]")
-    with pytest.raises(ConfigError, match=r"num_sims=\[1, 2.5\]: item 1"):
-        validate_recipe_config("ablate_num_sim", study)
+def test_list_items_are_checked_one_by_one():
+    cfg = _compose("novel_objects", "seeds=[1,2.5]")
+    with pytest.raises(ConfigError, match=r"seeds=\[1, 2.5\]: item 1"):
+        validate_recipe_config("novel_objects", cfg)
 
 
 @pytest.mark.parametrize("recipe, override, message", [

@@ -1,4 +1,5 @@
-"""Studies (multi-seed ablations) and the run checkpointer's atomicity."""
+"""Studies (the report of a multirun's run folders, the study configs) and the run
+checkpointer's atomicity (the multirun itself: tests/recipes/test_study_recipes.py)."""
 
 from __future__ import annotations
 
@@ -10,14 +11,22 @@ from pathlib import Path
 
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from csar_torchrl.experiments import RunCheckpointer
-from csar_torchrl.experiments.studies import aggregate_runs, compose_csar_config, run_study
+from csar_torchrl.experiments.config_validation import validate_recipe_config
+from csar_torchrl.experiments.studies import (
+    aggregate_runs,
+    compose_csar_config,
+    format_study,
+    study_report,
+    swept_keys,
+)
 from csar_torchrl.training import load_checkpoint
 
 REPO = Path(__file__).resolve().parents[2]
 CSAR_CONFIG = REPO / "recipes" / "config" / "csar"
-FAKE_SIM, FAKE_REAL = "tests.fake_backend.fake_sim_env", "tests.fake_backend.fake_real_env"
 
 
 def _summary(seed, hist, main="real", steps_to=None):
@@ -43,30 +52,77 @@ def test_compose_csar_config_presets_and_overrides():
         compose_csar_config(CSAR_CONFIG, preset="nope")
 
 
-def test_run_study_writes_results_and_reuses_runs(tmp_path):
-    envs = [f"env.sim._target_={FAKE_SIM}", "+env.sim.cube_px=10", f"env.real._target_={FAKE_REAL}",
-            "+env.real.cube_px=10"]
-    common = [*envs, "pretrain.level=null", "total_steps=6", f"runs_root={tmp_path}"]
-    variants = {"1 sim": ["num_sim=1"], "2 sim": ["num_sim=2"]}
-    res = run_study("study", variants, config_dir=CSAR_CONFIG, seeds=[0, 1], out_dir=tmp_path,
-                    preset="smoke", overrides=common, runs_dir=tmp_path / "runs")
-    assert set(res["aggregate"]) == {"1 sim", "2 sim"} and res["errors"] == []
-    rows = list(csv.DictReader(open(tmp_path / "study.csv")))
-    assert [(r["variant"], r["seed"]) for r in rows] == [
-        ("1 sim", "0"), ("1 sim", "1"), ("2 sim", "0"), ("2 sim", "1")]
-    assert (tmp_path / "study.png").stat().st_size > 1000
-    machine = json.loads((tmp_path / "study.json").read_text())["machine"]
+def _run_folder(path, *, seed, num_sim, hist, frozen=None, finished=True):
+    """A run folder as a csar job leaves it (config.yaml, metrics.json, frozen_eval.json)."""
+    path.mkdir(parents=True)
+    OmegaConf.save(OmegaConf.create({"seed": seed, "num_sim": num_sim, "run_dir": None,
+                                     "agent": {"lr": 1e-3}, "metrics": {"threshold": 0.8}}),
+                   path / "config.yaml")
+    if not finished:
+        return
+    summary = {"strategy": "sim_and_real", "num_sim": num_sim, "seed": seed, "main": "real",
+               "steps": len(hist), "window": 2, "threshold": 0.8,
+               "steps_to_threshold": {"real": None}, "final_success": {"real": hist[-1]},
+               "history": {"real": hist}, "topology": "star", "order": "cta",
+               "wall_time_s": 2.0}
+    (path / "metrics.json").write_text(json.dumps(summary))
+    if frozen is not None:
+        history = [{"step": step, "online": 0.5, "cells": {"real/cubes": {"success": rate}}}
+                   for step, rate in frozen]
+        (path / "frozen_eval.json").write_text(json.dumps(
+            {"every": 2, "threshold": 0.8, "num_picks": 10, "history": {"real": history}}))
+
+
+def test_study_report_groups_swept_keys_and_reports_frozen_steps(tmp_path):
+    sweep = tmp_path / "sweep"
+    _run_folder(sweep / "0", seed=0, num_sim=1, hist=[0, 1, 1, 1], frozen=[(2, 0.5), (4, 0.9)])
+    _run_folder(sweep / "1", seed=1, num_sim=1, hist=[0, 0, 1, 0], frozen=[(2, 0.3), (4, 0.6)])
+    _run_folder(sweep / "2", seed=0, num_sim=3, hist=[1, 1, 1, 1], frozen=[(2, 0.8), (4, 1.0)])
+    _run_folder(sweep / "3", seed=1, num_sim=3, hist=[1], finished=False)  # killed
+    OmegaConf.save(OmegaConf.create({"hydra": {"sweeper": {"params": {"num_sim": "1,3"}},
+                                               "overrides": {"task": ["seed=0,1", "x=1"]}}}),
+                   sweep / "multirun.yaml")
+    assert swept_keys(sweep) == ["num_sim", "seed"]
+    res = study_report([sweep], name="study", out_dir=tmp_path / "out")
+    assert res["variant_keys"] == ["num_sim"]
+    assert res["variant_order"] == ["1 sim + 1 real", "3 sim + 1 real"]
+    one, three = res["aggregate"]["1 sim + 1 real"], res["aggregate"]["3 sim + 1 real"]
+    assert one["seeds"] == [0, 1] and three["seeds"] == [0]
+    assert one["final_success"]["mean"] == 0.5 and one["mean_success"]["mean"] == 0.5
+    frozen = one["frozen_steps_to_threshold"]["real/cubes"]
+    assert frozen["per_seed"] == [4, None] and frozen["reached"] == "1/2"
+    assert frozen["censored"]["mean"] == 4  # the seed that never reached it counts its 4 steps
+    assert three["frozen_steps_to_threshold"]["real/cubes"]["per_seed"] == [2]
+    assert one["frozen_final_success"]["real/cubes"]["mean"] == pytest.approx(0.75)
+    assert [e["run_dir"] for e in res["errors"]] == [str(sweep / "3")]
+    assert res["config"] == {"agent.lr": 1e-3, "metrics.threshold": 0.8}
+    rows = list(csv.DictReader(open(tmp_path / "out" / "study.csv")))
+    assert [(r["variant"], r["seed"], r["frozen_steps_to_threshold[real/cubes]"]) for r in rows] \
+        == [("1 sim + 1 real", "0", "4"), ("1 sim + 1 real", "1", ""), ("3 sim + 1 real", "0", "2")]
+    assert (tmp_path / "out" / "study.png").stat().st_size > 1000
+    machine = json.loads((tmp_path / "out" / "study.json").read_text())["machine"]
     assert machine["cores"] == os.cpu_count() and machine["platform"] == platform.platform()
-    # the two seeds differ; a second study with a shared variant reuses the finished runs
-    r0, r1 = res["runs"]["1 sim"]
-    assert r0["param_checksum"] != r1["param_checksum"]
-    metrics = tmp_path / "runs" / "num_sim=1" / "seed0" / "metrics.json"
-    stamp = metrics.stat().st_mtime_ns
-    again = run_study("again", {"one": ["num_sim=1"]}, config_dir=CSAR_CONFIG, seeds=[0],
-                      out_dir=tmp_path, preset="smoke", overrides=common,
-                      runs_dir=tmp_path / "runs")
-    assert metrics.stat().st_mtime_ns == stamp
-    assert again["runs"]["one"][0]["param_checksum"] == r0["param_checksum"]
+    table = format_study(res)
+    assert "frozen steps to 80 % real/cubes" in table.splitlines()[0]
+    assert "4 +- 0 (1/2)" in table.splitlines()[1]
+    # without multirun.yaml the variant keys are the config keys whose values differ
+    (sweep / "multirun.yaml").unlink()
+    assert study_report([sweep], name="again")["variant_keys"] == ["num_sim"]
+
+
+def test_every_study_config_sweeps_keys_of_a_valid_csar_config():
+    studies = sorted(p.stem for p in (CSAR_CONFIG / "study").glob("*.yaml"))
+    assert studies == ["num_sim", "pretrain", "sim_to_real", "topology"]
+    for study in studies:
+        with initialize_config_dir(str(CSAR_CONFIG), version_base=None):
+            cfg = compose("config", overrides=[f"+study={study}"], return_hydra_config=True)
+        params = cfg.hydra.sweeper.params
+        assert params["seed"] == "0,1,2" and len(params) >= 2
+        assert cfg.hydra.callbacks.study_report.name == f"csar_{study}"
+        task = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+        validate_recipe_config("csar", task)  # the study adds no key to the run's config
+        for key in params:
+            assert OmegaConf.select(task, key, default="missing") != "missing", (study, key)
 
 
 class _Agent:

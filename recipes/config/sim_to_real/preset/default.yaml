@@ -1,1 +1,0 @@
-# @package _global_

@@ -1,5 +1,0 @@
-# @package _global_
-# Smoke: one seed, two variants, the csar smoke preset (32x32, a dozen steps); < 1 min on CPU.
-seeds: [0]
-strategies: [sim_to_real, sim_and_real]
-csar_preset: smoke
