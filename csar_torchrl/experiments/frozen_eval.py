@@ -129,7 +129,9 @@ def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_
     kind = "real" if robot == "real" else "sim"
     if kind not in cfg.env:
         raise ValueError(f"the config has no env.{kind} section; cells are 'sim' or 'real'.")
-    return make_env(OmegaConf.merge(cfg.env[kind], {"object_set": object_set}), seed)
+    section = OmegaConf.create(OmegaConf.to_container(cfg.env[kind], resolve=True))
+    section.object_set = object_set  # a plain copy: hydra's configs refuse new keys (struct)
+    return make_env(section, seed)
 
 
 def evaluate_cells(
@@ -142,6 +144,7 @@ def evaluate_cells(
     picks_per_scene: int = 5,
     seed_stream: int = 0,
     ground_truth: bool = False,
+    avoid_failed_radius: int = 0,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """Every policy on every cell ``(robot, object_set)``, on the same held-out scenes.
@@ -151,6 +154,7 @@ def evaluate_cells(
             a policy: a class or function whose first parameter is the env, e.g. the entries of
             :func:`make_baselines`).
         cfg: a recipe config with ``env.sim`` / ``env.real`` sections.
+        avoid_failed_radius: :func:`evaluate_policy`'s failure memory (0: plain greedy).
 
     Returns:
         ``results[policy][f"{robot}/{object_set}"]`` = :meth:`EvalResult.summary`.
@@ -165,7 +169,8 @@ def evaluate_cells(
                     policy = pol(env) if _is_factory(pol) else pol
                     res = evaluate_policy(policy, env, num_scenes=num_scenes,
                                           picks_per_scene=picks_per_scene,
-                                          seed_stream=seed_stream, ground_truth=ground_truth)
+                                          seed_stream=seed_stream, ground_truth=ground_truth,
+                                          avoid_failed_radius=avoid_failed_radius)
                     out[name][cell] = res.summary()
                     if progress is not None:
                         s = out[name][cell]

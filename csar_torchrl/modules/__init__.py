@@ -6,7 +6,7 @@ from csar_torchrl.modules.actor import (
     make_policies,
     make_q_actor,
 )
-from csar_torchrl.modules.heuristic import DepthHeuristicPolicy, flat_top_centre
+from csar_torchrl.modules.heuristic import DepthHeuristicPolicy, flat_top_centre, flat_top_scores
 from csar_torchrl.modules.precision import (
     PRECISIONS,
     InferenceCopy,
@@ -20,6 +20,7 @@ __all__ = [
     "SuctionNet",
     "DepthHeuristicPolicy",
     "flat_top_centre",
+    "flat_top_scores",
     "QMapFlatten",
     "make_q_actor",
     "make_exploration_module",

@@ -14,8 +14,9 @@ the table) it
 
 When no cell is flat it picks the highest cell (and the centre cell on an empty heightmap).
 
-It is a TorchRL-style module: ``in_keys=["depth_heightmap"]``, ``out_keys=["action"]`` (the
-row-major pixel ``i * W + j`` of ``Categorical(H*W)``); any leading batch dimensions work.
+It is a TorchRL-style module: ``in_keys=["depth_heightmap"]``, ``out_keys=["action",
+"action_value"]`` (the row-major pixel ``i * W + j`` of ``Categorical(H*W)`` and every cell's
+score); any leading batch dimensions work.
 """
 
 from __future__ import annotations
@@ -26,19 +27,23 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["DepthHeuristicPolicy", "flat_top_centre"]
+__all__ = ["DepthHeuristicPolicy", "flat_top_centre", "flat_top_scores"]
 
 
-def flat_top_centre(
+def flat_top_scores(
     depth: np.ndarray, *, min_height: float = 0.01, flatness_tolerance: float = 0.004
-) -> tuple[int, int]:
-    """The heuristic's pixel ``(i, j)`` on one depth heightmap ``[H, W]`` (or ``[1, H, W]``).
+) -> np.ndarray:
+    """The heuristic's score of every cell of one depth heightmap ``[H, W]`` (or ``[1, H, W]``).
+
+    The score is the cell's distance (cells) to the nearest non-flat or non-object cell; the
+    cells tied for the largest distance get ``best + height`` instead, so the argmax (first
+    index among equals) is :func:`flat_top_centre`'s pick. With no flat cell it is the height
+    (no object at all: 1 at the centre cell, 0 elsewhere).
 
     Examples:
         >>> d = np.zeros((16, 16), np.float32)
-        >>> d[2:6, 2:6] = 0.05      # a small box
-        >>> d[8:15, 6:13] = 0.03    # a larger, lower box: its centre has more room
-        >>> flat_top_centre(d)
+        >>> d[8:15, 6:13] = 0.03
+        >>> divmod(int(np.argmax(flat_top_scores(d))), 16)
         (11, 9)
     """
     d = np.asarray(depth, dtype=np.float32)
@@ -54,15 +59,31 @@ def flat_top_centre(
     flat = (d > min_height) & (local_range <= flatness_tolerance)
     if not flat.any():
         if not (d > min_height).any():
-            return h // 2, w // 2
-        i, j = np.unravel_index(int(np.argmax(d)), d.shape)
-        return int(i), int(j)
+            score = np.zeros((h, w), np.float32)
+            score[h // 2, w // 2] = 1.0
+            return score
+        return d
     padded = np.pad(flat, 1).astype(np.uint8)  # the heightmap's border is not a flat top
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     best = dist.max()
-    cand = np.flatnonzero(dist.ravel() >= best - 1e-6)
-    k = cand[np.argmax(d.ravel()[cand])]  # ties: the higher cell (argmax: lowest index first)
-    i, j = divmod(int(k), w)
+    top = dist >= best - 1e-6  # ties: the higher cell (argmax: lowest index first)
+    return np.where(top, best + np.maximum(d, 0.0), dist).astype(np.float32)
+
+
+def flat_top_centre(
+    depth: np.ndarray, *, min_height: float = 0.01, flatness_tolerance: float = 0.004
+) -> tuple[int, int]:
+    """The heuristic's pixel ``(i, j)`` on one depth heightmap ``[H, W]`` (or ``[1, H, W]``).
+
+    Examples:
+        >>> d = np.zeros((16, 16), np.float32)
+        >>> d[2:6, 2:6] = 0.05      # a small box
+        >>> d[8:15, 6:13] = 0.03    # a larger, lower box: its centre has more room
+        >>> flat_top_centre(d)
+        (11, 9)
+    """
+    score = flat_top_scores(depth, min_height=min_height, flatness_tolerance=flatness_tolerance)
+    i, j = divmod(int(np.argmax(score)), score.shape[1])
     return i, j
 
 
@@ -74,6 +95,8 @@ class DepthHeuristicPolicy(TensorDictModuleBase):
         flatness_tolerance (float): largest local height range (metres, over 3x3 cells) of a
             flat cell; about the cup's flatness tolerance plus the depth noise.
         in_key, out_key: the depth heightmap key and the action key.
+        value_key: where the per-cell scores go (:func:`flat_top_scores`, flat ``[*B, H*W]``;
+            the argmax is the action), like a Q actor's ``"action_value"``.
 
     Examples:
         >>> import torch
@@ -93,6 +116,7 @@ class DepthHeuristicPolicy(TensorDictModuleBase):
         flatness_tolerance: float = 0.004,
         in_key: str = "depth_heightmap",
         out_key: str = "action",
+        value_key: str = "action_value",
     ) -> None:
         super().__init__()
         if min_height < 0 or flatness_tolerance <= 0:
@@ -103,7 +127,7 @@ class DepthHeuristicPolicy(TensorDictModuleBase):
         self.min_height = float(min_height)
         self.flatness_tolerance = float(flatness_tolerance)
         self.in_keys = [in_key]
-        self.out_keys = [out_key]
+        self.out_keys = [out_key, value_key]
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -115,9 +139,10 @@ class DepthHeuristicPolicy(TensorDictModuleBase):
             )
         w = depth.shape[-1]
         flat = depth.detach().cpu().float().reshape(-1, *depth.shape[-2:]).numpy()
-        picks = [flat_top_centre(d, min_height=self.min_height,
-                                 flatness_tolerance=self.flatness_tolerance) for d in flat]
-        action = torch.tensor([i * w + j for i, j in picks], dtype=torch.int64,
-                              device=depth.device).reshape(depth.shape[:-3])
-        tensordict.set(self.out_keys[0], action)
+        scores = np.stack([flat_top_scores(d, min_height=self.min_height,
+                                           flatness_tolerance=self.flatness_tolerance).ravel()
+                           for d in flat])
+        values = torch.from_numpy(scores).to(depth.device).reshape(*depth.shape[:-3], -1)
+        tensordict.set(self.out_keys[0], values.argmax(-1))
+        tensordict.set(self.out_keys[1], values)
         return tensordict

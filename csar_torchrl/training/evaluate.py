@@ -194,6 +194,7 @@ def evaluate_policy(
     picks_per_scene: int = 5,
     seed_stream: int = 0,
     ground_truth: bool = False,
+    avoid_failed_radius: int = 0,
 ) -> EvalResult:
     """Frozen greedy picks of ``policy`` on held-out scenes of ``env``.
 
@@ -212,6 +213,12 @@ def evaluate_policy(
             sealable (simulated cells only; the summary then splits the failures into off the
             object / on it but unsealable (an edge, a rim over a step) / sealable (a seal
             failure, a protective stop, a heightmap error)).
+        avoid_failed_radius: deployment-time failure memory (0: off, the plain greedy
+            policy). With ``r > 0``, while the scene is unchanged since a failed pick the policy's
+            ``"action_value"`` map is masked within ``r`` cells of every failed pixel and the
+            argmax of the rest is picked (a success or a new episode clears the memory). Only
+            policies that write ``"action_value"`` (Q actors, agents, the depth heuristic) are
+            affected; a retry can then only happen outside the discs.
 
     Examples:
         >>> from csar_torchrl.envs import SimUR5Env
@@ -248,6 +255,8 @@ def evaluate_policy(
                 failed: set[int] = set()
                 for k in range(picks_per_scene):
                     td = _act(policy, td)
+                    if avoid_failed_radius > 0 and failed:
+                        _avoid(td, failed, w, avoid_failed_radius)
                     action = int(td.get("action"))
                     retry = action in failed
                     i, j = divmod(action, w)
@@ -268,6 +277,21 @@ def evaluate_policy(
         if module is not None:
             module.train(was_training)
     return result
+
+
+def _avoid(td: TensorDictBase, failed: set[int], width: int, radius: int) -> None:
+    """Re-picks the argmax of ``"action_value"`` outside discs around the failed pixels."""
+    if "action_value" not in td.keys():
+        return
+    values = td.get("action_value").reshape(-1).float().clone()
+    n = values.numel()
+    ii, jj = torch.div(torch.arange(n), width, rounding_mode="floor"), torch.arange(n) % width
+    for a in failed:
+        fi, fj = divmod(a, width)
+        values[(ii - fi) ** 2 + (jj - fj) ** 2 <= radius * radius] = -torch.inf
+    if torch.isfinite(values).any():
+        action = td.get("action")
+        td.set("action", values.argmax().to(action.dtype).reshape(action.shape))
 
 
 def evaluate_greedy(agent: Any, env: Any, *, num_picks: int, seed: int = 0,

@@ -50,7 +50,7 @@ def test_module_keys_and_batched_input():
     d[0, 0, 4:12, 4:12] = 0.05
     d[1, 0, 20:30, 18:28] = 0.04
     pol = DepthHeuristicPolicy()
-    assert pol.in_keys == ["depth_heightmap"] and pol.out_keys == ["action"]
+    assert pol.in_keys == ["depth_heightmap"] and pol.out_keys == ["action", "action_value"]
     td = pol(TensorDict(depth_heightmap=d, batch_size=[2]))
     a = td["action"]
     assert a.shape == (2,) and a.dtype == torch.int64

@@ -224,3 +224,48 @@ def test_policy_module_is_put_in_eval_mode_and_restored():
     assert all(torch.equal(before[k], after[k]) for k in before)  # frozen: no BN updates
     assert np.isfinite(evaluate_policy(actor, env, num_scenes=1).success_rate)
     assert TensorDict  # imported for the policies' TensorDict contract
+
+
+class _Ramp(torch.nn.Module):
+    """Scores fall with the distance from pixel (0, 0): greedy always picks pixel 0."""
+
+    def forward(self, td):
+        n = td["depth_heightmap"].shape[-1]
+        i, j = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
+        td["action_value"] = -(i**2 + j**2).float().flatten()
+        td["action"] = td["action_value"].argmax()
+        return td
+
+
+def test_failure_memory_never_repicks_near_a_failed_pixel_until_the_scene_changes():
+    env = fake_suction_env(16, num_objects=1, cube_px=2, max_steps=50)
+    plain = evaluate_policy(_Ramp(), env, num_scenes=4, picks_per_scene=5).summary()
+    assert plain["retries"] >= 10
+    res = evaluate_policy(_Ramp(), env, num_scenes=4, picks_per_scene=5, avoid_failed_radius=2)
+    assert res.summary()["retries"] == 0
+    by_scene: dict[int, list] = {}
+    for r in res.records:
+        by_scene.setdefault(r.scene, []).append(r)
+    for picks in by_scene.values():
+        failed = []
+        for r in picks:
+            assert all((r.pixel[0] - i) ** 2 + (r.pixel[1] - j) ** 2 > 4 for i, j in failed)
+            failed = [] if r.success else failed + [r.pixel]
+    # the heuristic writes its scores, so the memory applies to it too
+    td = DepthHeuristicPolicy()(TensorDict(depth_heightmap=torch.zeros(1, 8, 8)))
+    assert td["action_value"].shape == (64,) and int(td["action"]) == 4 * 8 + 4
+
+
+def test_eval_env_of_a_cell_under_a_struct_config():
+    """Hydra hands recipes struct configs: adding env.<kind>.object_set must still work."""
+    from csar_torchrl.experiments.frozen_eval import make_eval_env
+
+    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke")
+    OmegaConf.set_struct(cfg, True)
+    assert "object_set" not in cfg.env.sim
+    env = make_eval_env(cfg, "sim", "novel")
+    try:
+        assert env.backend.object_set == "novel"
+    finally:
+        env.close()
+    assert "object_set" not in cfg.env.sim  # the run's config is not modified
