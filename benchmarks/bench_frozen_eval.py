@@ -90,8 +90,14 @@ def train_run(args) -> None:
     (pre,) = build_agents(cfg, env.action_spec, 1)
     env.close()
     load_pretrained(pre, init_state)
-    policies = {"csar real (frozen)": load_policy(run, "real"),
-                "csar sim0 (frozen)": load_policy(run, "sim0"), "pre-trained start": pre}
+    wanted = args.policies.split(",")
+    policies = {}
+    if "real" in wanted:
+        policies["csar real (frozen)"] = load_policy(run, "real")
+    if "sim0" in wanted:
+        policies["csar sim0 (frozen)"] = load_policy(run, "sim0")
+    if "pretrained" in wanted:
+        policies["pre-trained start"] = pre
     res = evaluate_cells(policies, cfg, progress=print, **CELLS)
     write_json(PARTS / f"train-{tag}.json", {
         "command": "python benchmarks/bench_frozen_eval.py train --seed "
@@ -101,6 +107,23 @@ def train_run(args) -> None:
         "online_final": summary["final_success"], "frozen_eval": summary["frozen_eval"],
         "frozen_history": hook.history, "pretrained": {k: v for k, v in info.items()},
         "wall_time_s": time.time() - t0, "machine": machine_info()})
+    print(format_table(res))
+
+
+def memory(args) -> None:
+    """The frozen real agents of finished runs and the heuristic, greedy with failure memory."""
+    from omegaconf import OmegaConf
+
+    runs = [Path(r) for r in args.run]
+    cfg = OmegaConf.load(runs[0] / "config.yaml")
+    policies = {f"csar real (frozen), {r.name}": load_policy(r, "real") for r in runs}
+    policies.update(make_baselines(("heuristic",)))
+    cells = dict(CELLS, robots=tuple(args.robots.split(",")))
+    res = evaluate_cells(policies, cfg, avoid_failed_radius=args.radius, progress=print, **cells)
+    write_json(PARTS / f"memory-r{args.radius}.json", {
+        "command": "python benchmarks/bench_frozen_eval.py memory --radius "
+                   f"{args.radius} " + " ".join(f"--run {r}" for r in args.run),
+        "avoid_failed_radius": args.radius, "results": res, "machine": machine_info()})
     print(format_table(res))
 
 
@@ -165,22 +188,26 @@ def report(args) -> None:
     table: dict[str, dict] = {}
     if "baselines" in parts:
         table.update(parts["baselines"]["results"])
+    for k in [k for k in parts if k.startswith("memory-")]:
+        for pol, row in parts[k]["results"].items():
+            table[f"{pol}, failure memory r={parts[k]['avoid_failed_radius']}"] = row
     runs = {k: v for k, v in parts.items() if k.startswith("train-")}
     # per-variant mean over seeds of the frozen agents' success
     variants: dict[str, list] = {}
     for p in runs.values():
-        key = " ".join(p["overrides"]) or "default"
+        key = p.get("variant") or " ".join(p["overrides"]) or "default"
         variants.setdefault(key, []).append(p)
         for pol, row in p["results"].items():
             table[f"{pol}, {key}, seed {p['seed']}"] = row
     seeds_summary = {}
     for key, ps in variants.items():
-        for pol in ps[0]["results"]:
-            cells = ps[0]["results"][pol]
+        for pol in dict.fromkeys(pol for p in ps for pol in p["results"]):
+            have = [p for p in ps if pol in p["results"]]
+            cells = have[0]["results"][pol]
             seeds_summary[f"{pol}, {key}"] = {
-                c: {"mean": float(np.mean([p["results"][pol][c]["success"] for p in ps])),
-                    "min": float(np.min([p["results"][pol][c]["success"] for p in ps])),
-                    "seeds": [p["seed"] for p in ps]} for c in cells}
+                c: {"mean": float(np.mean([p["results"][pol][c]["success"] for p in have])),
+                    "min": float(np.min([p["results"][pol][c]["success"] for p in have])),
+                    "seeds": [p["seed"] for p in have]} for c in cells}
         seeds_summary[f"frozen steps to 80 % (real/cubes), {key}"] = {
             str(p["seed"]): p["frozen_eval"]["steps_to_threshold"]["real"].get("real/cubes")
             for p in ps}
@@ -207,16 +234,23 @@ def main() -> None:
     t = sub.add_parser("train")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--every", type=int, default=50)
+    t.add_argument("--policies", default="real,sim0,pretrained",
+                   help="which frozen policies the final table evaluates (the pre-trained start "
+                        "is the same for every seed of one pre-training)")
     t.add_argument("--runs", default=str(REPO / "runs" / "bench_frozen_eval"))
     t.add_argument("--override", action="append", default=[])
     d = sub.add_parser("diagnose")
     d.add_argument("--run", required=True)
+    m = sub.add_parser("memory")
+    m.add_argument("--run", action="append", required=True)
+    m.add_argument("--radius", type=int, default=2)
+    m.add_argument("--robots", default="real")
     sub.add_parser("reset")
     sub.add_parser("report")
     args = p.parse_args()
     torch.set_num_threads(1)
     {"baselines": baselines, "train": train_run, "diagnose": diagnose,
-     "reset": reset_count, "report": report}[args.cmd](args)
+     "reset": reset_count, "report": report, "memory": memory}[args.cmd](args)
 
 
 if __name__ == "__main__":

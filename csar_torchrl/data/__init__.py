@@ -4,8 +4,8 @@ from csar_torchrl.data.augment import RandomD4, d4_transform
 from csar_torchrl.data.replay import (
     EMPTY_MARKER,
     TRANSITION_KEYS,
-    ReplayDumpError,
     CompactTransition,
+    ReplayDumpError,
     dump_replay_atomic,
     load_replay_dump,
     make_replay_buffer,

@@ -93,7 +93,8 @@ class RandomD4:
         if "action" in keys:
             action = td.get("action")
             moved = torch.stack([self._inverse[int(g)].to(action.device)[a]
-                                 for g, a in zip(draw.tolist(), action.view(-1, 1).unbind(0))])
+                                 for g, a in zip(draw.tolist(), action.view(-1, 1).unbind(0),
+                                                 strict=True)])
             out.set("action", moved.view_as(action))
         return out
 

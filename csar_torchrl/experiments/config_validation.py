@@ -89,6 +89,7 @@ _ENV_RULES = {
     "max_steps": Int(1, null=True),
     "max_consecutive_failures": Int(1, null=True),
     "action_mask": Bool(),
+    "object_set": Choice("cubes", "cylinders", "novel", "mixed"),
     "camera": Choice("orthographic", "pinhole"),
     "motion": Choice("kinematic", "physics"),
 }

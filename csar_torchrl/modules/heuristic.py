@@ -137,7 +137,6 @@ class DepthHeuristicPolicy(TensorDictModuleBase):
                 f"{self.in_keys[0]!r} must be [*B, 1, H, W] (metres above the table), got shape "
                 f"{tuple(depth.shape)}."
             )
-        w = depth.shape[-1]
         flat = depth.detach().cpu().float().reshape(-1, *depth.shape[-2:]).numpy()
         scores = np.stack([flat_top_scores(d, min_height=self.min_height,
                                            flatness_tolerance=self.flatness_tolerance).ravel()

@@ -46,6 +46,8 @@ def test_every_recipe_config_and_preset_is_valid(recipe, preset):
     ("+agent.learning_rate=1e-3", "agent.learning_rate: unknown key (PixelDQNAgent takes"),
     ("+env.sim.num_object=3", "env.sim.num_object: unknown key (SimUR5Env takes"),
     ("strategy=shared_replay num_sim=0", "strategy shared_replay needs num_sim >= 1"),
+    ("env.sim.object_set=mixd", "env.sim.object_set='mixd': must be one of cubes, cylinders"),
+    ("agent.augment=perhaps", "agent.augment='perhaps': must be true or false"),
 ])
 def test_bad_csar_values_are_named_with_their_range(tmp_path, override, message):
     cfg = _compose("csar", "preset=smoke", *override.split())

@@ -21,6 +21,8 @@ env:
     motion: kinematic      # paper-like arm motion: "physics"
     num_objects: 10
     object_size: 0.05
+    object_set: mixed      # cubes + cylinders + irregular shapes (docs/results.md: cubes only
+                           # gave a Q-map that fails on other shapes)
   real:                   # RealUR5Env kwargs: simulated hardware with a reality gap by default
     _target_: csar_torchrl.envs.real.RealUR5Env
     _convert_: all
@@ -34,6 +36,7 @@ net:
   _target_: csar_torchrl.modules.SuctionNet
   variant: lite
   heightmap_size: 64
+  lite_stride: 2          # Q-map cell 14 mm at 64x64 (stride 4: 28 mm, coarser than the 26 mm cup)
 
 agent:                    # PixelDQNAgent kwargs
   gamma: 0.5
@@ -50,6 +53,7 @@ agent:                    # PixelDQNAgent kwargs
   prioritized: true
   reward_scale: 5.0e-4    # 2000 -> 1 inside the Huber loss; every committed csar_* result
                           # used it (pretrain_sim's 1.0 is for its lr 1e-4: README)
+  augment: true           # random flip / quarter turn of each replayed transition (RandomD4)
   precision: auto         # fp32 | bf16 | auto: bf16 where native (docs/performance.md)
 
 consensus:
