@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict
+from bench_common import transition
 from torchrl.data import Categorical
 
 from csar_torchrl.experiments.studies import machine_info
@@ -35,13 +35,6 @@ from csar_torchrl.training import PixelDQNAgent
 OUT = Path(__file__).resolve().parent / "results" / "bench_agent_speed.json"
 
 
-def transition(size: int) -> TensorDict:
-    def obs():
-        return dict(color_heightmap=torch.randint(0, 256, (3, size, size), dtype=torch.uint8),
-                    depth_heightmap=torch.rand(1, size, size) * 0.05)
-    f = torch.zeros(1, dtype=torch.bool)
-    return TensorDict(**obs(), action=torch.randint(size * size, ()),
-                      next=TensorDict(**obs(), reward=torch.ones(1), done=f, terminated=f))
 
 
 def timed(fn, reps: int) -> dict:

@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 import torch
+from bench_common import transition
 from tensordict import TensorDict
 from torchrl.data import Categorical
 
@@ -50,14 +51,6 @@ SIZES = {"paper": (dict(variant="paper"), 224), "default": (dict(variant="lite")
 M = 4
 
 
-def transition(size: int) -> TensorDict:
-    """A random transition on the CPU, as an env hands it over."""
-    def obs():
-        return dict(color_heightmap=torch.randint(0, 256, (3, size, size), dtype=torch.uint8),
-                    depth_heightmap=torch.rand(1, size, size) * 0.05)
-    f = torch.zeros(1, dtype=torch.bool)
-    return TensorDict(**obs(), action=torch.randint(size * size, ()),
-                      next=TensorDict(**obs(), reward=torch.ones(1), done=f, terminated=f))
 
 
 def make_agents(size_name: str, precision: str, n: int, device: str, replayed: int,

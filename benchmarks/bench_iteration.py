@@ -35,6 +35,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import torch
+from bench_common import transition
 from tensordict import TensorDict
 from torchrl.data import Categorical
 
@@ -132,13 +133,6 @@ def bench_iteration(size_name: str, reps: int, warmup: int) -> dict:
     return out
 
 
-def transition(size: int) -> TensorDict:
-    def obs():
-        return dict(color_heightmap=torch.randint(0, 256, (3, size, size), dtype=torch.uint8),
-                    depth_heightmap=torch.rand(1, size, size) * 0.05)
-    f = torch.zeros(1, dtype=torch.bool)
-    return TensorDict(**obs(), action=torch.randint(size * size, ()),
-                      next=TensorDict(**obs(), reward=torch.ones(1), done=f, terminated=f))
 
 
 def make_agent(size_name: str, precision: str) -> PixelDQNAgent:
