@@ -23,7 +23,7 @@ import hydra
 from omegaconf import DictConfig
 
 from csar_torchrl.experiments import format_summary, run_experiment
-from csar_torchrl.experiments.studies import continue_multirun_job
+from csar_torchrl.experiments.multirun import continue_multirun_job
 
 
 @hydra.main(config_path="config/csar", config_name="config", version_base=None)

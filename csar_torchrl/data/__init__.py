@@ -2,14 +2,16 @@
 
 from csar_torchrl.data.augment import RandomD4, d4_transform
 from csar_torchrl.data.replay import (
-    EMPTY_MARKER,
     TRANSITION_KEYS,
     CompactTransition,
+    make_replay_buffer,
+    transition_transform,
+)
+from csar_torchrl.data.replay_dump import (
+    EMPTY_MARKER,
     ReplayDumpError,
     dump_replay_atomic,
     load_replay_dump,
-    make_replay_buffer,
-    transition_transform,
 )
 
 __all__ = [

@@ -4,7 +4,8 @@ A study is a hydra ``--multirun`` of the ordinary ``csar`` recipe: one job a (va
 writing its normal run folder (``config.yaml``, ``metrics.json``, ``frozen_eval.json`` when
 ``frozen_eval.every > 0``, ...) under hydra's sweep folder ``<hydra.sweep.dir>/<job number>/``.
 The ablations are configs of that recipe (``recipes/config/csar/study/<name>.yaml``: the sweep in
-``hydra.sweeper.params``, the sweep folder, and a :class:`StudyReport` callback)::
+``hydra.sweeper.params``, the sweep folder, and a
+:class:`~csar_torchrl.experiments.multirun.StudyReport` callback)::
 
     python recipes/csar.py --multirun +study=num_sim                 # 1/2/3/5/7 sim x 3 seeds
     python recipes/csar.py --multirun seed=0,1 num_sim=1,3           # any sweep of any key
@@ -19,7 +20,8 @@ greedy policy, the headline is the real steps until it reaches the threshold (80
 evaluated cell, beside the online windowed one.
 
 Restart: re-launching a study with ``hydra.sweep.dir=<its folder>`` skips its finished jobs,
-resumes those with a checkpoint and starts the others over (:func:`continue_multirun_job`; the
+resumes those with a checkpoint and starts the others over
+(:func:`~csar_torchrl.experiments.multirun.continue_multirun_job`; the
 job folders must hold the same configs). Hydra has no lock across processes: two multiruns must
 not share a sweep folder (split a sweep over processes by its values instead, and report the
 folders together). The one cache shared by concurrent jobs, the sim pre-training, keeps its own
@@ -40,26 +42,21 @@ from typing import Any
 
 import numpy as np
 import torch
-from hydra.experimental.callback import Callback
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 
 from csar_torchrl.experiments.frozen_eval import steps_to_frozen_threshold
 from csar_torchrl.experiments.plotting import plot_seed_curves
 from csar_torchrl.experiments.run_dir import (
     RESUME_OPERATIONAL,
-    check_resume_config,
     flatten_config,
     has_checkpoint,
-    hydra_output_dir,
     write_json,
 )
 from csar_torchrl.training.metrics import windowed_success
 
 __all__ = [
-    "StudyReport",
     "aggregate_runs",
     "compose_csar_config",
-    "continue_multirun_job",
     "format_study",
     "load_runs",
     "machine_info",
@@ -111,75 +108,6 @@ def machine_info() -> dict[str, Any]:
     return {"platform": platform.platform(), "cpu": cpu, "cores": os.cpu_count(),
             "torch": torch.__version__, "torchrl": torchrl.__version__,
             "python": platform.python_version(), "torch_threads": torch.get_num_threads()}
-
-
-# ----------------------------------------------------------------------------- the jobs
-def continue_multirun_job(cfg: DictConfig) -> tuple[DictConfig, dict[str, Any] | None]:
-    """A ``--multirun`` job whose folder already holds a run: skip, resume or start it over.
-
-    A study re-launched with ``hydra.sweep.dir=<its folder>`` finds its jobs' folders again
-    (``<sweep dir>/<job number>``): a finished one (``metrics.json``) is skipped (its summary is
-    returned), one with a checkpoint is resumed (``resume=true``), any other is started over
-    (``overwrite=true``). Outside a multirun, with an explicit ``run_dir``, ``resume`` or
-    ``overwrite``, or in a fresh folder, ``cfg`` is returned unchanged.
-
-    Returns:
-        ``(cfg, summary)``: the config to run (``summary`` is ``None``), or the finished run's
-        summary (then nothing is to run).
-
-    Raises:
-        csar_torchrl.experiments.run_dir.ConfigChangedError: the folder holds a run of another
-            config (e.g. another sweep re-launched into this sweep folder).
-    """
-    from hydra.core.hydra_config import HydraConfig
-    from hydra.types import RunMode
-
-    if (not HydraConfig.initialized() or HydraConfig.get().mode != RunMode.MULTIRUN
-            or cfg.get("run_dir") is not None or cfg.get("resume") or cfg.get("overwrite")):
-        return cfg, None
-    out = hydra_output_dir()
-    if out is None or not (out / "config.yaml").is_file():
-        return cfg, None
-    check_resume_config(out, cfg, allow=cfg.get("resume_allow_changes") or ())
-    if (out / "metrics.json").is_file():
-        print(f"{out}: finished run, skipped", flush=True)
-        return cfg, json.loads((out / "metrics.json").read_text())
-    cfg = cfg.copy()
-    with open_dict(cfg):
-        if has_checkpoint(out):
-            cfg.resume = True
-        else:
-            cfg.overwrite = True
-    return cfg, None
-
-
-class StudyReport(Callback):
-    """Hydra callback: writes the study report when a multirun has finished.
-
-    Set in a study config (``recipes/config/csar/study/*.yaml``)::
-
-        hydra:
-          callbacks:
-            study_report:
-              _target_: csar_torchrl.experiments.studies.StudyReport
-              name: csar_num_sim
-              title: "CSAR: number of sim agents"
-
-    Hydra skips ``on_multirun_end`` when a job failed; then run
-    ``python recipes/study_report.py <sweep dir>`` (the report lists the failed runs).
-
-    Keyword Args:
-        name: file stem of the results (``<sweep dir>/<name>.{json,csv,png}``).
-        title: plot title.
-    """
-
-    def __init__(self, *, name: str = "study", title: str = "") -> None:
-        self.name, self.title = str(name), str(title)
-
-    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        """Reports the sweep folder ``config.hydra.sweep.dir``."""
-        results = study_report([config.hydra.sweep.dir], name=self.name, title=self.title)
-        print(format_study(results), flush=True)
 
 
 # ----------------------------------------------------------------------------- reading runs

@@ -13,6 +13,6 @@ hydra:
     dir: ${runs_root}/studies/csar_num_sim/${now:%Y%m%d-%H%M%S}
   callbacks:
     study_report:
-      _target_: csar_torchrl.experiments.studies.StudyReport
+      _target_: csar_torchrl.experiments.multirun.StudyReport
       name: csar_num_sim
       title: "CSAR: number of sim agents"

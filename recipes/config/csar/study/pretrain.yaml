@@ -15,6 +15,6 @@ hydra:
     dir: ${runs_root}/studies/csar_pretrain/${now:%Y%m%d-%H%M%S}
   callbacks:
     study_report:
-      _target_: csar_torchrl.experiments.studies.StudyReport
+      _target_: csar_torchrl.experiments.multirun.StudyReport
       name: csar_pretrain
       title: "CSAR: sim pre-training level"

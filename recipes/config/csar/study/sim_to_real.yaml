@@ -15,6 +15,6 @@ hydra:
     dir: ${runs_root}/studies/csar_sim_to_real/${now:%Y%m%d-%H%M%S}
   callbacks:
     study_report:
-      _target_: csar_torchrl.experiments.studies.StudyReport
+      _target_: csar_torchrl.experiments.multirun.StudyReport
       name: csar_sim_to_real
       title: "Sim-and-real vs sim-to-real"

@@ -16,6 +16,6 @@ hydra:
     dir: ${runs_root}/studies/csar_topology/${now:%Y%m%d-%H%M%S}
   callbacks:
     study_report:
-      _target_: csar_torchrl.experiments.studies.StudyReport
+      _target_: csar_torchrl.experiments.multirun.StudyReport
       name: csar_topology
       title: "CSAR: topology and order"
