@@ -1,6 +1,6 @@
 """CSAR: N simulated UR5s + 1 real UR5 learn suction together, mixed by consensus.
 
-    python recipes/csar.py                      # 3 sim + 1 real (simulated hardware), ~10 min CPU
+    python recipes/csar.py                      # 3 sim + 1 real (simulated hardware), ~15 min CPU
     python recipes/csar.py preset=smoke         # < 1 min
     python recipes/csar.py num_sim=2 seed=1 consensus.order=atc consensus.topology=complete
     python recipes/csar.py resume=true          # continue the newest run of this recipe
