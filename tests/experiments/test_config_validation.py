@@ -109,3 +109,17 @@ def test_recipe_script_refuses_bad_config_before_any_work(tmp_path):
     assert "checkpoint.every=0: must be an integer >= 1" in proc.stderr
     assert not (tmp_path / "pre").exists()
     assert not any((tmp_path / "runs").rglob("*.csv"))
+
+
+def test_paper_preset_is_the_papers_scale():
+    from hydra.utils import instantiate
+
+    cfg = _compose("csar", "preset=paper")
+    validate_recipe_config("csar", cfg)
+    assert cfg.net.variant == "paper" and cfg.net.heightmap_size == 224
+    assert abs(cfg.env.sim.heightmap_resolution - 0.002) < 1e-12  # 0.448 m / 224
+    assert (cfg.env.sim.camera, cfg.env.sim.motion) == ("pinhole", "physics")
+    assert list(cfg.env.real.camera_resolution) == [1280, 720]
+    assert cfg.agent.lr == 1e-4 and cfg.agent.annealing_num_steps == cfg.total_steps == 270
+    net = instantiate(cfg.net)
+    assert sum(p.numel() for p in net.parameters()) > 20e6  # 2x ResNet-18
