@@ -120,7 +120,7 @@ def memory(args) -> None:
     policies.update(make_baselines(("heuristic",)))
     cells = dict(CELLS, robots=tuple(args.robots.split(",")))
     res = evaluate_cells(policies, cfg, avoid_failed_radius=args.radius, progress=print, **cells)
-    write_json(PARTS / f"memory-r{args.radius}.json", {
+    write_json(PARTS / f"memory-r{args.radius}{args.tag}.json", {
         "command": "python benchmarks/bench_frozen_eval.py memory --radius "
                    f"{args.radius} " + " ".join(f"--run {r}" for r in args.run),
         "avoid_failed_radius": args.radius, "results": res, "machine": machine_info()})
@@ -179,6 +179,37 @@ def reset_count(args) -> None:
                                       "results": out, "machine": machine_info()})
 
 
+def paired_differences(variants: dict, *, policy: str = "csar real (frozen)",
+                       baseline: str = "default", n_boot: int = 10_000) -> dict:
+    """Each variant minus ``baseline``, per cell, paired by seed (same seeds, same scenes).
+
+    The 95 % interval is a bootstrap over the paired seeds (resampling seeds; the picks within a
+    seed are correlated, so the seed is the unit).
+    """
+    rng = np.random.default_rng(0)
+    base = {p["seed"]: p["results"][policy] for p in variants.get(baseline, [])
+            if policy in p["results"]}
+    out = {}
+    for key, ps in variants.items():
+        if key == baseline:
+            continue
+        other = {p["seed"]: p["results"][policy] for p in ps if policy in p["results"]}
+        seeds = sorted(set(base) & set(other))
+        if not seeds:
+            continue
+        cells = {}
+        for c in base[seeds[0]]:
+            if not all(c in other[s] for s in seeds):
+                continue
+            d = np.array([other[s][c]["success"] - base[s][c]["success"] for s in seeds])
+            boot = d[rng.integers(0, len(d), (n_boot, len(d)))].mean(1)
+            cells[c] = {"diff": float(d.mean()), "ci95": [float(np.quantile(boot, 0.025)),
+                                                          float(np.quantile(boot, 0.975))],
+                        "per_seed": d.round(3).tolist(), "seeds": seeds}
+        out[f"{key} minus {baseline} ({policy})"] = cells
+    return out
+
+
 def report(args) -> None:
     parts = {p.stem: json.loads(p.read_text()) for p in sorted(PARTS.glob("*.json"))}
     if not parts:
@@ -213,17 +244,24 @@ def report(args) -> None:
             for p in ps}
         seeds_summary[f"online steps to 80 %, {key}"] = {
             str(p["seed"]): p["online_steps_to_threshold"].get("real") for p in ps}
+    paired = paired_differences(variants)
     md = format_table(table)
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "frozen_eval.md").write_text(md + "\n")
     write_json(RESULTS / "frozen_eval.json", {
         "commands": {k: v.get("command") for k, v in parts.items()}, "table": table,
-        "over_seeds": seeds_summary, "reset_from_bin": reset, "failure_diagnosis": diagnoses,
+        "over_seeds": seeds_summary, "paired_vs_default": paired, "reset_from_bin": reset,
+        "failure_diagnosis": diagnoses,
         "parts": parts,
         "machine": machine_info()})
     plot_eval_table(table, RESULTS / "frozen_eval.png")
     print(md)
     print(json.dumps(seeds_summary, indent=1))
+    for name, cells in paired.items():
+        print(name)
+        for c, d in cells.items():
+            print(f"  {c:<16} {d['diff']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] "
+                  f"seeds {d['seeds']}")
 
 
 def main() -> None:
@@ -245,6 +283,7 @@ def main() -> None:
     m.add_argument("--run", action="append", required=True)
     m.add_argument("--radius", type=int, default=2)
     m.add_argument("--robots", default="real")
+    m.add_argument("--tag", default="", help="suffix of the part file (several run sets)")
     sub.add_parser("reset")
     sub.add_parser("report")
     args = p.parse_args()

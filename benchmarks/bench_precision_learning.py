@@ -5,7 +5,7 @@ Runs the setup of ``benchmarks/bench_learning.py`` (the default CPU config of
 one training step per step) once with ``agent.precision=fp32`` and once with
 ``agent.precision=bf16`` for each seed, then evaluates each final agent frozen (greedy, no
 exploration, no learning) on the same held-out scenes
-(:func:`csar_torchrl.training.evaluate.evaluate_greedy`).
+(:func:`csar_torchrl.training.evaluate.evaluate_policy`).
 
     nice -n 10 python benchmarks/bench_precision_learning.py [--seeds 3] [--steps 300] \
         [--eval-picks 100] [key=value ...]
@@ -30,7 +30,7 @@ import torch
 from csar_torchrl.envs import SimUR5Env
 from csar_torchrl.experiments.studies import machine_info
 from csar_torchrl.training import PixelDQNAgent
-from csar_torchrl.training.evaluate import evaluate_greedy
+from csar_torchrl.training.evaluate import evaluate_policy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_learning  # noqa: E402  (the same setup, loop and curve helpers)
@@ -56,7 +56,9 @@ def run(cfg, seed: int, steps: int, eval_picks: int) -> dict:
     wall = time.time() - t
     agent = _Recorded.last
     env = SimUR5Env(**cfg.env, seed=20_000 + seed)
-    frozen = evaluate_greedy(agent, env, num_picks=eval_picks, seed=seed)
+    res = evaluate_policy(agent, env, num_scenes=-(-eval_picks // 5), picks_per_scene=5,
+                          seed_stream=seed)
+    frozen = [r.success for r in res.records[:eval_picks]]
     env.close()
     return {"seed": seed, "precision": agent.precision, "successes": [int(s) for s in successes],
             "frozen_success": float(np.mean(frozen)), "frozen_picks": len(frozen),

@@ -10,6 +10,7 @@ Results: <out_dir>/csar_novel_objects.{json,csv,png} (greedy success per object 
 
 import csv
 import inspect
+import math
 from pathlib import Path
 
 import hydra
@@ -24,7 +25,7 @@ from csar_torchrl.experiments.frozen_eval import load_final_agent_state
 from csar_torchrl.experiments.plotting import plot_bars
 from csar_torchrl.experiments.run_dir import has_checkpoint
 from csar_torchrl.experiments.studies import compose_csar_config, machine_info
-from csar_torchrl.training.evaluate import evaluate_greedy
+from csar_torchrl.training.evaluate import evaluate_policy
 
 CSAR_CONFIG = Path(__file__).resolve().parent / "config" / "csar"
 
@@ -65,7 +66,8 @@ def main(cfg: DictConfig) -> None:
         (agent,) = build_agents(csar_cfg, env.action_spec, 1)
         agent.load_state_dict(state)
         results[object_set] = [
-            float(np.mean(evaluate_greedy(agent, env, num_picks=int(cfg.num_picks), seed=s)))
+            evaluate_policy(agent, env, num_scenes=math.ceil(int(cfg.num_picks) / 5),
+                            picks_per_scene=5, seed_stream=int(s)).success_rate
             for s in cfg.seeds]
         print(f"{object_set:<20} greedy success {np.mean(results[object_set]):.2f} "
               f"(seeds {list(cfg.seeds)}: {', '.join(f'{v:.2f}' for v in results[object_set])})")

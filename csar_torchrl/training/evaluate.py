@@ -49,7 +49,6 @@ __all__ = [
     "EvalResult",
     "GroundTruthOracle",
     "PickRecord",
-    "evaluate_greedy",
     "evaluate_policy",
     "heldout_scene_seeds",
     "is_heldout_seed",
@@ -230,6 +229,10 @@ def evaluate_policy(
         (4, True)
         >>> env.close()
     """
+    # Not env.rollout: per pick this reads the ground truth *before* the step and applies the
+    # failure memory, which depends on the previous pick's outcome and on resets inside the
+    # scene; rollout hands the policy neither. The step itself is TorchRL's
+    # step_and_maybe_reset, the primitive rollout uses, so episode ends are handled the same.
     seeds = heldout_scene_seeds(num_scenes, stream=seed_stream) if seeds is None else list(seeds)
     leaked = [s for s in seeds if not is_heldout_seed(s)]
     if leaked:
@@ -292,18 +295,6 @@ def _avoid(td: TensorDictBase, failed: set[int], width: int, radius: int) -> Non
     if torch.isfinite(values).any():
         action = td.get("action")
         td.set("action", values.argmax().to(action.dtype).reshape(action.shape))
-
-
-def evaluate_greedy(agent: Any, env: Any, *, num_picks: int, seed: int = 0,
-                    picks_per_scene: int = 5) -> list[bool]:
-    """Outcomes of ``num_picks`` frozen greedy picks on held-out scenes (stream ``seed``).
-
-    Kept for the novel-objects recipe; :func:`evaluate_policy` gives the statistics.
-    """
-    scenes = math.ceil(int(num_picks) / picks_per_scene)
-    res = evaluate_policy(agent, env, num_scenes=scenes, picks_per_scene=picks_per_scene,
-                          seed_stream=int(seed))
-    return [r.success for r in res.records[: int(num_picks)]]
 
 
 class GroundTruthOracle(TensorDictModuleBase):

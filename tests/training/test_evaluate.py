@@ -25,7 +25,6 @@ from csar_torchrl.training import PixelDQNAgent, derive_seed, save_checkpoint
 from csar_torchrl.training.evaluate import (
     HELDOUT_SEED_BASE,
     GroundTruthOracle,
-    evaluate_greedy,
     evaluate_policy,
     heldout_scene_seeds,
     is_heldout_seed,
@@ -76,14 +75,14 @@ class _SeedLog(FakeCubeBackend):
 
 
 def test_evaluation_never_runs_on_a_training_scene():
-    """The old evaluate_greedy seeded its env with derive_seed(seed, 0, 0): the first scene
-    robot 0 trains on."""
+    """The old evaluate_greedy (removed) seeded its env with derive_seed(seed, 0, 0): the first
+    scene robot 0 trains on."""
     env = fake_suction_env(16, backend=_SeedLog)
     agent = PixelDQNAgent(SuctionNet("lite", heightmap_size=16, lite_width=4),
                           action_spec=env.action_spec)
-    out = evaluate_greedy(agent, env, num_picks=7, seed=0)
+    out = evaluate_policy(agent, env, num_scenes=2, picks_per_scene=4)
     seeds = env.backend.seeds
-    assert len(out) == 7 and seeds
+    assert out.num_picks == 8 and seeds
     assert derive_seed(0, 0, 0) not in seeds and all(is_heldout_seed(s) for s in seeds)
     with pytest.raises(ValueError, match="may be training seeds"):
         evaluate_policy(agent, env, seeds=[derive_seed(0, 0, 0)])
@@ -147,8 +146,9 @@ def _fake_run(tmp_path: Path) -> tuple[Path, PixelDQNAgent]:
     run.mkdir()
     (run / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     torch.manual_seed(1)
-    agent = PixelDQNAgent(SuctionNet("lite", heightmap_size=32),
-                          action_spec=SimUR5Env(**SIM32).action_spec)
+    from hydra.utils import instantiate
+
+    agent = PixelDQNAgent(instantiate(cfg.net), action_spec=SimUR5Env(**SIM32).action_spec)
     agent.net.train()
     with torch.no_grad():  # BatchNorm statistics away from their init, as after training
         agent.net(torch.randint(0, 255, (4, 3, 32, 32), dtype=torch.uint8),
@@ -261,8 +261,8 @@ def test_eval_env_of_a_cell_under_a_struct_config():
     from csar_torchrl.experiments.frozen_eval import make_eval_env
 
     cfg = compose_csar_config(CSAR_CONFIG, preset="smoke")
+    del cfg.env.sim["object_set"]  # an env section without the key (as env.real has)
     OmegaConf.set_struct(cfg, True)
-    assert "object_set" not in cfg.env.sim
     env = make_eval_env(cfg, "sim", "novel")
     try:
         assert env.backend.object_set == "novel"
