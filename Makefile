@@ -24,8 +24,12 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# TEST_JOBS pytest-xdist workers (TEST_JOBS=0: serial, in this process). loadgroup keeps the tests
+# marked xdist_group("distributed") (several ranks each, on 127.0.0.1) on one worker, one at a time.
+TEST_JOBS ?= 2
+
 test: $(STAMP)
-	$(PY) -m pytest -q tests --doctest-modules csar_torchrl
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup tests --doctest-modules csar_torchrl
 
 demo: $(STAMP)
 	$(PY) recipes/csar.py

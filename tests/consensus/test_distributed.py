@@ -54,6 +54,7 @@ def reference_training():
     return [n.state_dict() for n in nets], mixer
 
 
+@pytest.mark.xdist_group("distributed")  # 4 ranks: one distributed test at a time under xdist
 @pytest.mark.parametrize("mode", ["killed", "hung"])
 def test_four_gloo_processes(tmp_path, mode):
     # generous deadline: 4 spawned processes import torch on a shared 2-core machine

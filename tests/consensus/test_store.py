@@ -16,7 +16,9 @@ from tests._launch import REPO, child_env, free_port
 from tests._no_pickle import forbidden_attributes
 
 WORKER = str(REPO / "tests" / "consensus" / "_store_worker.py")
-pytestmark = pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux procfs")
+pytestmark = [pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux procfs"),
+              # real ranks: one distributed test at a time under xdist (Makefile: loadgroup)
+              pytest.mark.xdist_group("distributed")]
 
 
 def _env() -> dict[str, str]:

@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 RECIPE = str(REPO / "recipes" / "csar_distributed.py")
 
@@ -38,6 +40,7 @@ def _launch(tmp: Path, *extra: str) -> tuple[int, str]:
     return max(abs(p.returncode) for p in procs), "\n".join(outs)
 
 
+@pytest.mark.xdist_group("distributed")  # 2 ranks: one distributed test at a time under xdist
 def test_each_rank_falls_back_and_all_resume_from_the_newest_common_step(tmp_path):
     rc, out = _launch(tmp_path)
     assert rc == 0, out[-6000:]

@@ -24,6 +24,8 @@ from tests._launch import REPO, child_env, free_port
 from tests.recipes.faults import fault_args
 
 RECIPE = str(REPO / "recipes" / "csar_distributed.py")
+# 3 ranks per run: one distributed test at a time under pytest-xdist (Makefile: --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("distributed")
 WORLD = 3
 ROBOTS = ["real", "sim0", "sim1"]  # real_rank: 0
 

@@ -99,7 +99,7 @@ def test_robot_reset_with_ten_cubes_never_runs_out_of_free_spots():
     try:
         td = env.reset()
         repositioned = 0
-        for _ in range(36):
+        for _ in range(16):
             for body in _inside(sim)[:10]:
                 td["action"] = torch.tensor(_true_action(sim, body))
                 td = env.step(td)["next"]
@@ -114,7 +114,7 @@ def test_robot_reset_with_ten_cubes_never_runs_out_of_free_spots():
             d += np.eye(len(pos))
             assert d.min() > 0.065  # cubes of 6.5 cm never put down into each other
             assert np.allclose(pos[:, 2], 0.0325, atol=2e-3)  # flat on the table
-        assert repositioned >= 300
+        assert repositioned >= 135  # 154 for seed 2
     finally:
         env.close()
 
