@@ -76,7 +76,9 @@ def train_run(args) -> None:
     t0 = time.time()
     init_state, info = ensure_pretrained(cfg, float(cfg.pretrain.level))
     hook = FrozenEvalHook(cfg, run_dir=run, every=args.every, total_steps=int(cfg.total_steps),
-                          robots=["real", "sim0"], cells=["real"], object_sets=["cubes"],
+                          robots=["real"] + (["sim0"] if str(cfg.strategy) != "sim_to_real"
+                                             and int(cfg.num_sim) > 0 else []),
+                          cells=["real"], object_sets=["cubes"],
                           num_scenes=20, picks_per_scene=5)
     summary = train(cfg, strategy=str(cfg.strategy), run_dir=run,
                     total_steps=int(cfg.total_steps), seed=args.seed, init_state=init_state,
