@@ -146,9 +146,10 @@ def test_pretrain_cache_levels_do_not_depend_on_request_order(tmp_path):
 
     def cfg(name):
         # binary reward: with 8 cm fake cubes (6 px at 14 mm) the graded reward pays ~0 off the
-        # centre and pre-training to 0.6 takes ~95 steps instead of ~26
+        # centre and pre-training to 0.6 takes ~95 steps instead of ~26; the stride-4 net without
+        # augmentation learns slowly enough on the fake cubes that 0.3 and 0.6 are different steps
         return _cfg(tmp_path, f"env.sim._target_={FAKE_SIM}", "+env.sim.cube_px=6",
-                    "+env.sim.reward=binary",
+                    "+env.sim.reward=binary", "net.lite_stride=4", "agent.augment=false",
                     f"pretrain.cache_dir={tmp_path / name}", "pretrain.max_steps=300",
                     "checkpoint.every=4", "metrics.window=10")
 

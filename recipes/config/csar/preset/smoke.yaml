@@ -2,9 +2,16 @@
 # Smoke test: 2 sim + 1 real, 32x32 heightmaps, a few dozen steps; < 1 min on CPU.
 num_sim: 2
 total_steps: 12
+# Plumbing, not learning: the earlier default's fast learner (stride-4 lite net, no augmentation,
+# sim on cubes) reaches the 0.3 pre-training level within 60 steps; the default's does not.
 net:
   heightmap_size: 32
+  lite_stride: 4
+env:
+  sim:
+    object_set: cubes
 agent:
+  augment: false
   replay_capacity: 200
   batch_size: 2
   annealing_num_steps: 20
