@@ -64,14 +64,10 @@ class RandomD4:
         self.generator = generator
         self._square = self.height == self.width
         grid = torch.arange(self.height * self.width).view(self.height, self.width)
-        # inverse[g][old flat index] = new flat index of that pixel under element g
-        self._inverse = []
-        for g in range(8):
-            k, flip = self._element(g)
-            moved = d4_transform(grid, k, flip).flatten()
-            inv = torch.empty_like(moved)
-            inv[moved] = torch.arange(moved.numel())
-            self._inverse.append(inv)
+        # gather[g][new flat index] = old flat index under element g; inverse: old -> new
+        self._gather = torch.stack([d4_transform(grid, *self._element(g)).flatten()
+                                    for g in range(8)])
+        self._inverse = torch.argsort(self._gather, dim=1)
 
     def _element(self, g: int) -> tuple[int, bool]:
         k, flip = g % 4, g >= 4
@@ -92,18 +88,18 @@ class RandomD4:
                 out.set(key, self._apply(td.get(key), draw, is_mask=key in MASK_KEYS))
         if "action" in keys:
             action = td.get("action")
-            moved = torch.stack([self._inverse[int(g)].to(action.device)[a]
-                                 for g, a in zip(draw.tolist(), action.view(-1, 1).unbind(0),
-                                                 strict=True)])
-            out.set("action", moved.view_as(action))
+            inverse = self._inverse.to(action.device)[draw.to(action.device)]
+            out.set("action", inverse.gather(1, action.reshape(-1, 1)).view_as(action))
         return out
 
     def _apply(self, x: torch.Tensor, draw: torch.Tensor, *, is_mask: bool) -> torch.Tensor:
+        """One gather per tensor: every map of sample ``i`` under element ``draw[i]``."""
         shape = x.shape
-        if is_mask:  # flat [B, H*W] -> [B, H, W]
-            x = x.reshape(shape[0], self.height, self.width)
-        if x.shape[-2:] != (self.height, self.width):
+        n = self.height * self.width
+        if (is_mask and shape[1:] != (n,)) or (
+                not is_mask and shape[-2:] != (self.height, self.width)):
             raise ValueError(f"RandomD4 built for {self.height}x{self.width} maps, got a tensor "
                              f"of shape {tuple(shape)}.")
-        rows = [d4_transform(x[i], *self._element(int(g))) for i, g in enumerate(draw.tolist())]
-        return torch.stack(rows).reshape(shape)
+        flat = x.reshape(shape[0], -1, n)
+        index = self._gather.to(x.device)[draw.to(x.device)].unsqueeze(1).expand_as(flat)
+        return flat.gather(2, index).reshape(shape)

@@ -55,11 +55,7 @@ class CompactTransition(Transform):
     def __init__(self) -> None:
         super().__init__(in_keys=[], out_keys=[])
 
-    def _call(self, td: TensorDictBase) -> TensorDictBase:
-        return td
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        return td
+    # no in_keys: TorchRL's default forward (sampling) passes the data through unchanged
 
     def _inv_call(self, td: TensorDictBase) -> TensorDictBase:
         keys = set(td.keys(True, True))
