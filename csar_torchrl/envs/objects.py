@@ -32,7 +32,7 @@ import numpy as np
 
 __all__ = ["MAX_OBJECT_HEIGHT", "ObjectPart", "ObjectSpec", "OBJECT_SETS",
            "REAL_CELL_FOOTPRINT_SCALE", "make_object_specs", "max_footprint_radius",
-           "top_inradius"]
+           "top_centres", "top_inradius"]
 
 OBJECT_SETS = ("cubes", "cylinders", "novel", "mixed")
 #: Footprint scale of the simulated real cell's cylinders and novel shapes (see module doc).
@@ -217,19 +217,9 @@ def max_footprint_radius(object_set: str, *, size: float = 0.05,
                math.hypot(0.065 * s / 2, 0.045 * long / 2))
 
 
-def top_inradius(spec: ObjectSpec, *, resolution: float = 0.0005) -> float:
-    """Radius (metres) of the largest disc that fits on one flat top face of ``spec``.
-
-    Rasterises each part's top (at ``resolution``) and groups parts of equal height into one
-    face; a cup seals only if its rim radius is smaller than this.
-
-    Examples:
-        >>> cube = make_object_specs("cubes", 1, np.random.default_rng(0), size=0.05)[0]
-        >>> round(top_inradius(cube), 3)
-        0.025
-    """
-    import cv2
-
+def _top_faces(spec: ObjectSpec, resolution: float) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Each flat top face of ``spec`` rasterised at ``resolution``: the grid's cell centres
+    (object frame, metres) and one mask per face (parts of equal top height form one face)."""
     r = spec.footprint_radius + 2 * resolution
     n = int(math.ceil(2 * r / resolution))
     xs = (np.arange(n) + 0.5) * resolution - r
@@ -252,9 +242,54 @@ def top_inradius(spec: ObjectSpec, *, resolution: float = 0.0005) -> float:
             z = oz + part.height
         key = round(float(z), 6)
         tops[key] = tops.get(key, np.zeros_like(inside)) | inside
-    best = 0.0
-    for mask in tops.values():
-        dist = cv2.distanceTransform(np.pad(mask, 1).astype(np.uint8), cv2.DIST_L2,
-                                     cv2.DIST_MASK_PRECISE)
-        best = max(best, float(dist.max()) * resolution)
-    return best
+    return xs, list(tops.values())
+
+
+def _face_distances(mask: np.ndarray) -> np.ndarray:
+    import cv2
+
+    dist = cv2.distanceTransform(np.pad(mask, 1).astype(np.uint8), cv2.DIST_L2,
+                                 cv2.DIST_MASK_PRECISE)
+    return dist[1:-1, 1:-1]
+
+
+def top_inradius(spec: ObjectSpec, *, resolution: float = 0.0005) -> float:
+    """Radius (metres) of the largest disc that fits on one flat top face of ``spec``.
+
+    Rasterises each part's top (at ``resolution``) and groups parts of equal height into one
+    face; a cup seals only if its rim radius is smaller than this.
+
+    Examples:
+        >>> cube = make_object_specs("cubes", 1, np.random.default_rng(0), size=0.05)[0]
+        >>> round(top_inradius(cube), 3)
+        0.025
+    """
+    _, faces = _top_faces(spec, resolution)
+    return max(float(_face_distances(m).max()) * resolution for m in faces)
+
+
+def top_centres(spec: ObjectSpec, *, resolution: float = 0.0005) -> np.ndarray:
+    """The centre of each flat top face of ``spec``: ``[K, 2]`` (x, y) in the object frame.
+
+    A face's centre is the centre of the largest disc that fits on it (its distance-transform
+    maximum; the mean of the tied cells). For a cube or a cylinder it is the middle of the top;
+    for a stepped block there is one per step, and for an L-shape it lies on the L, where the
+    centre of the bounding box would not (the graded sim reward measures its distance to these
+    points: :class:`~csar_torchrl.envs.sim.backend.PyBulletBackend`).
+
+    Examples:
+        >>> cube = make_object_specs("cubes", 1, np.random.default_rng(0), size=0.05)[0]
+        >>> bool(np.abs(top_centres(cube)).max() < 1e-3)
+        True
+        >>> stepped = [s for s in make_object_specs("novel", 4, np.random.default_rng(0))
+        ...            if s.meta["kind"] == "stepped"][0]
+        >>> len(top_centres(stepped))   # one per step
+        2
+    """
+    xs, faces = _top_faces(spec, resolution)
+    out = []
+    for mask in faces:
+        dist = _face_distances(mask)
+        i, j = np.nonzero(dist >= dist.max() - 0.5)
+        out.append((float(xs[j].mean()), float(xs[i].mean())))
+    return np.asarray(out, dtype=np.float64)

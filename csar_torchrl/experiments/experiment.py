@@ -303,7 +303,13 @@ def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
     # on hardware without native bf16) keeps the cache keys written before agent.precision
     if resolve_precision(agent.pop("precision", "fp32"), cfg.get("device", "cpu")) == "bf16":
         agent["precision"] = "bf16"
+    parts: dict[str, Any] = {}
+    if _plain(cfg.env.sim).get("reward", "graded") == "graded":
+        # the sim's graded reward measures mu to the nearest flat-top centre (it was once
+        # the bounding-box centre): caches pre-trained on the old reward are not reused
+        parts["graded_mu"] = "top_centres"
     return {
+        **parts,
         "env": _plain(cfg.env.sim),
         "net": _plain(cfg.net),
         "agent": agent,

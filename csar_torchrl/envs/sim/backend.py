@@ -185,7 +185,9 @@ class PyBulletBackend(SuctionBackend):
             return PickOutcome(False, info=info)
         body = result.body
         start = world.object_position(body)
-        distance = float(math.hypot(start[0] - x, start[1] - y))
+        # the graded reward's mu: to the nearest centre of a flat top (the object's centre for a
+        # cube or a cylinder; a stepped block's or an L's box centre is not on a top it offers)
+        distance = float(np.hypot(*(world.top_centres(body) - (x, y)).T).min())
         robot.attach(body)
         robot.move_linear(tip + np.array([0.0, 0.0, self.lift_height]))
         rise = float(world.object_position(body)[2] - start[2])

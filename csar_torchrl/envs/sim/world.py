@@ -22,7 +22,7 @@ from csar_torchrl.envs.camera import (
     opengl_view_matrix,
 )
 from csar_torchrl.envs.heightmap import Workspace, project_to_heightmap
-from csar_torchrl.envs.objects import ObjectSpec
+from csar_torchrl.envs.objects import ObjectSpec, top_centres
 from csar_torchrl.envs.sim.ur5_urdf import URDF_PATH
 
 __all__ = ["PyBulletWorld", "ROBOT_GROUP", "SCENE_GROUP"]
@@ -94,6 +94,7 @@ class PyBulletWorld:
         self.robot_id = -1
         self.object_ids: list[int] = []
         self.object_specs: dict[int, ObjectSpec] = {}
+        self._top_centres: dict[int, np.ndarray] = {}
         self.physics_steps = 0
         self.build([])
 
@@ -122,10 +123,14 @@ class PyBulletWorld:
             c.setCollisionFilterPair(self.robot_id, self.table_id, link, -1, 0)
         self.object_ids = []
         self.object_specs = {}
+        self._top_centres = {}
         for k, spec in enumerate(specs):
             body = self._create_object(spec, (10.0 + 0.5 * k, 10.0, tz + spec.height / 2))
             self.object_ids.append(body)
             self.object_specs[body] = spec
+            # object frame: the body frame is at the bounding box centre, h/2 above the bottom
+            centres = top_centres(spec)
+            self._top_centres[body] = np.column_stack([centres, np.zeros(len(centres))])
         self.physics_steps = 0
 
     def _create_table(self, client, *, visible: bool) -> int:
@@ -204,6 +209,13 @@ class PyBulletWorld:
 
     def object_position(self, body: int) -> np.ndarray:
         return np.asarray(self.client.getBasePositionAndOrientation(body)[0])
+
+    def top_centres(self, body: int) -> np.ndarray:
+        """World ``[K, 2]`` (x, y) of the centres of the object's flat tops
+        (:func:`~csar_torchrl.envs.objects.top_centres`), at its current pose."""
+        pos, quat = self.client.getBasePositionAndOrientation(body)
+        rot = np.asarray(self.client.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        return (self._top_centres[body] @ rot.T + np.asarray(pos))[:, :2]
 
     def objects_in_workspace(self) -> list[int]:
         """Objects whose centre lies inside the workspace rectangle, below its top."""

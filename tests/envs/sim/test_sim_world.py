@@ -8,7 +8,8 @@ import pytest
 from pybullet_utils import bullet_client
 
 from csar_torchrl.envs import SimUR5Env
-from csar_torchrl.envs.objects import make_object_specs
+from csar_torchrl.envs.objects import make_object_specs, top_centres, top_inradius
+from csar_torchrl.envs.rewards import GradedReward
 from csar_torchrl.envs.sim import ur5_urdf
 
 
@@ -132,5 +133,55 @@ def test_transparent_table_compositing_gives_the_same_frames():
         assert (np.abs(depth_a - depth_b) > 1e-4).mean() < 1e-4
         np.testing.assert_array_equal(c_a, c_b)
         np.testing.assert_allclose(h_a, h_b, atol=1e-5)
+    finally:
+        env.close()
+
+
+def _spec_of_kind(kind, seed=0):
+    return next(s for s in make_object_specs("novel", 8, np.random.default_rng(seed))
+                if s.meta["kind"] == kind)
+
+
+def test_top_centres_match_the_shapes_geometry():
+    """Analytic centres of the largest disc on each flat top (independent of the rasteriser)."""
+    cube = make_object_specs("cubes", 1, np.random.default_rng(0), size=0.05)[0]
+    np.testing.assert_allclose(top_centres(cube), [[0.0, 0.0]], atol=5e-4)
+    for seed in range(3):
+        stepped = _spec_of_kind("stepped", seed)
+        lx = 4 * stepped.parts[0].half_extents[0]  # two steps of lx / 2
+        got = sorted(map(tuple, top_centres(stepped)))
+        np.testing.assert_allclose(got, [(-lx / 4, 0.0), (lx / 4, 0.0)], atol=7e-4)
+        ell = _spec_of_kind("l_shape", seed)
+        w, a = 2 * ell.parts[0].half_extents[0], 2 * ell.parts[0].half_extents[1]
+        # the corner square's disc slides towards the reflex corner until it touches it:
+        # w/2 + d = sqrt(2) (w/2 - d)  ->  d = w/2 (sqrt2 - 1) / (sqrt2 + 1)
+        d = w / 2 * (math.sqrt(2) - 1) / (math.sqrt(2) + 1)
+        c = -a / 2 + w / 2 + d
+        np.testing.assert_allclose(top_centres(ell), [[c, c]], atol=7e-4)
+        assert top_inradius(ell) == pytest.approx(w / 2 + d, abs=7e-4)
+
+
+def test_graded_reward_is_measured_to_the_top_a_stepped_block_offers():
+    """The stepped block's bounding-box centre is its step edge: picking the middle of the tall
+    step is the best pick there is, and earns the top reward band."""
+    env = SimUR5Env(heightmap_size=64, heightmap_resolution=0.007, camera="orthographic",
+                    motion="kinematic", object_set="novel", num_objects=4)
+    try:
+        env.reset()
+        world = env.backend.world
+        (body,) = [b for b in world.object_ids if world.object_specs[b].meta["kind"] == "stepped"]
+        for k, other in enumerate(b for b in world.object_ids if b != body):
+            world.place_object(other, 2.0 + 0.2 * k, 2.0, 0.0)
+        yaw = 0.7
+        world.place_object(body, 0.45, 0.0, yaw)
+        lx = 4 * world.object_specs[body].parts[0].half_extents[0]
+        x, y = 0.45 - lx / 4 * math.cos(yaw), -lx / 4 * math.sin(yaw)  # the tall step's middle
+        ws = env.workspace
+        i, j = ws.world_to_pixel(x, y)
+        z = float(env.backend.observe().depth[0, i, j])
+        out = env.backend.pick((int(i), int(j)), np.array([x, y, ws.table_z + z]))
+        assert out.success, out.info
+        assert out.distance < 1e-3  # it was lx / 4 (~14 mm: reward 100) to the box centre
+        assert GradedReward()(out.success, out.distance) == 2000.0
     finally:
         env.close()
