@@ -67,7 +67,8 @@ def train_run(args) -> None:
 
     cfg = _cfg(args.override)
     torch.set_num_threads(1)
-    tag = f"seed{args.seed}" + ("" if not args.override else "-" + "-".join(args.override))
+    tag = f"seed{args.seed}" + (f"-{args.variant}" if args.variant else
+                                 "" if not args.override else "-" + "-".join(args.override))
     run = Path(args.runs) / tag
     run.mkdir(parents=True, exist_ok=True)
     from omegaconf import OmegaConf
@@ -96,6 +97,8 @@ def train_run(args) -> None:
     policies = {}
     if "real" in wanted:
         policies["csar real (frozen)"] = load_policy(run, "real")
+    if "real-last" in wanted:  # the last weights where the run deploys an averaged network
+        policies["csar real (frozen, last weights)"] = load_policy(run, "real", averaged=False)
     if "sim0" in wanted:
         policies["csar sim0 (frozen)"] = load_policy(run, "sim0")
     if "pretrained" in wanted:
@@ -103,8 +106,10 @@ def train_run(args) -> None:
     res = evaluate_cells(policies, cfg, progress=print, **CELLS)
     write_json(PARTS / f"train-{tag}.json", {
         "command": "python benchmarks/bench_frozen_eval.py train --seed "
-                   f"{args.seed}" + "".join(f" --override {o}" for o in args.override),
+                   f"{args.seed}" + "".join(f" --override {o}" for o in args.override)
+                   + (f" --variant {args.variant}" if args.variant else ""),
         "seed": args.seed, "overrides": list(args.override), "results": res,
+        **({"variant": args.variant} if args.variant else {}),
         "online_steps_to_threshold": summary["steps_to_threshold"],
         "online_final": summary["final_success"], "frozen_eval": summary["frozen_eval"],
         "frozen_history": hook.history, "pretrained": {k: v for k, v in info.items()},
@@ -279,6 +284,10 @@ def main() -> None:
                         "is the same for every seed of one pre-training)")
     t.add_argument("--runs", default=str(REPO / "runs" / "bench_frozen_eval"))
     t.add_argument("--override", action="append", default=[])
+    t.add_argument("--variant", default="",
+                   help="name of the config variant: the run folder, the part file and the "
+                        "report's row label (default: the overrides; the report calls a run "
+                        "without overrides 'default')")
     d = sub.add_parser("diagnose")
     d.add_argument("--run", required=True)
     m = sub.add_parser("memory")

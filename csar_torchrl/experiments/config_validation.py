@@ -67,6 +67,8 @@ _AGENT_RULES = {
     "reward_scale": Float(0, lo_open=True),
     "loss_function": Choice("smooth_l1", "l2", "l1"),
     "augment": Bool(doc="random flips / quarter turns of replayed transitions"),
+    "average_decay": Float(0, 1, hi_open=True,
+                           doc="EMA decay of the deployed network copy (0: none)"),
     "use_action_mask": Bool(),
     "act_in_eval_mode": Bool(),
     "precision": Choice("fp32", "bf16", "auto"),

@@ -299,6 +299,7 @@ def train(
 
 def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
     agent = {**_plain(cfg.agent), **_plain(cfg.pretrain.agent)}
+    agent.pop("average_decay", None)  # a deploy-time copy: pre-training is the same without it
     # the resolved compute precision is part of the pre-training; fp32 (what "auto" resolves to
     # on hardware without native bf16) keeps the cache keys written before agent.precision
     if resolve_precision(agent.pop("precision", "fp32"), cfg.get("device", "cpu")) == "bf16":

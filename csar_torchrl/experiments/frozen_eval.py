@@ -80,7 +80,7 @@ def _agent_state(run_dir: Path, cfg, robot: str, step: int | None) -> dict[str, 
 
 def load_policy(
     run_dir: str | os.PathLike, robot: str = "real", *, step: int | None = None,
-    device: str | torch.device = "cpu",
+    averaged: bool | None = None, device: str | torch.device = "cpu",
 ) -> TensorDictModuleBase:
     """The deployed greedy policy of ``robot`` in a run folder (a TorchRL ``QValueActor``).
 
@@ -88,6 +88,10 @@ def load_policy(
     ``final.pt`` (or ``checkpoints/step_<step>/state.pt``) with ``torch.load(weights_only=True)``;
     the actor is in eval mode (BatchNorm running statistics) and writes ``"action"`` for a
     TensorDict of heightmaps, on the sim or on a robot.
+
+    ``averaged``: the agent's averaged network (``agent.average_decay > 0``) or the trained net
+    itself; ``None`` (default) takes the averaged one where the run kept one, which is what
+    the run's own frozen evaluation scored.
 
     Raises:
         CheckpointError: the checkpoint is missing, corrupted or does not fit the config.
@@ -104,8 +108,12 @@ def load_policy(
     cfg = _run_config(run_dir)
     state = _agent_state(run_dir, cfg, robot, step)
     net = instantiate(cfg.net)
+    if averaged and "averaged_net" not in state:
+        raise ValueError(f"the {robot!r} agent of {run_dir} kept no averaged network "
+                         "(agent.average_decay was 0); pass averaged=False or None.")
+    use_average = averaged is not False and "averaged_net" in state
     try:
-        net.load_state_dict(state["net"])
+        net.load_state_dict(state["averaged_net" if use_average else "net"])
     except (RuntimeError, KeyError) as err:
         raise CheckpointError(
             f"the checkpoint of {robot!r} in {run_dir} does not fit the run's net config "
@@ -287,13 +295,16 @@ class FrozenEvalHook:
                     raise ValueError(f"frozen_eval.robots has {robot!r}; this run has robots "
                                      f"{loop.names}.")
                 agent = loop.agents[loop.agent_of_env[loop.names.index(robot)]]
+                # the policy a user deploys: the averaged network where the agent keeps one
+                deployed = getattr(agent, "deployed_actor", lambda: None)() or agent
                 entry: dict[str, Any] = {"step": int(step), "online": tracker.rate(robot),
                                          "cells": {}}
                 self.history[robot] = [e for e in self.history[robot] if e["step"] < step]
                 for kind in self.cells:
                     for object_set in self.object_sets:
                         cell = f"{kind}/{object_set}"
-                        res = evaluate_policy(agent, self._env(cell), num_scenes=self.num_scenes,
+                        res = evaluate_policy(deployed, self._env(cell),
+                                              num_scenes=self.num_scenes,
                                               picks_per_scene=self.picks_per_scene,
                                               seed_stream=self.seed_stream)
                         entry["cells"][cell] = res.summary()

@@ -6,6 +6,7 @@ One training iteration (paper, Algorithm 1, per agent)::
     Y       = r * reward_scale + gamma * max_a' Q(s', a'; psi^-) * (1 - terminated)    # TD0
     loss    = Huber(Q(s, a; psi) - Y) at the executed pixel a only   (weighted by IS weights)
     psi    <- optimizer step;  priorities <- |Q - Y|^2;  psi^- <- psi every k steps;  eps anneals
+    psi_avg <- decay * psi_avg + (1 - decay) * psi        (optional averaged copy to deploy)
 
 ``backward()`` and ``optimizer_step()`` are separate so that consensus can mix parameters between
 them (combine-then-adapt) or after the step (adapt-then-combine).
@@ -20,6 +21,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.data import Categorical
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -83,6 +85,13 @@ class PixelDQNAgent:
             of the square heightmap). Draws from torch's global RNG (checkpointed).
         use_action_mask (bool): respect ``"action_mask"`` (bool ``[H*W]``) in greedy and random
             actions and in the target's max.
+        average_decay (float): keep an exponential moving average of the network's parameters
+            and BatchNorm statistics (``torch.optim.swa_utils.AveragedModel``), updated after
+            every step once the parameters are final (after the consensus mix), with this
+            decay; ``0`` (the default) keeps none. It is the policy to deploy
+            (:meth:`deployed_actor`): one SGD step's noise moves a frozen greedy policy a lot,
+            and the average over the last ~``1 / (1 - decay)`` steps moves it less. It never
+            trains, acts during training or takes part in consensus.
         act_in_eval_mode (bool): select actions with BatchNorm in eval mode (running statistics).
             Acting then runs on :attr:`acting_net`, an
             :class:`~csar_torchrl.modules.InferenceCopy` of the net (BatchNorm folded, cast to
@@ -145,6 +154,7 @@ class PixelDQNAgent:
         reward_scale: float = 1.0,
         loss_function: str = "smooth_l1",
         augment: bool = False,
+        average_decay: float = 0.0,
         use_action_mask: bool = False,
         act_in_eval_mode: bool = True,
         precision: str = "auto",
@@ -155,6 +165,9 @@ class PixelDQNAgent:
                              f"{batch_size}.")
         if lr <= 0:
             raise ValueError(f"lr must be > 0, got {lr}.")
+        if not 0.0 <= average_decay < 1.0:  # also refuses NaN
+            raise ValueError(f"average_decay must be in [0, 1) (0: no averaged copy), got "
+                             f"{average_decay}.")
         self.device = torch.device(device)
         self.precision = resolve_precision(precision, self.device)
         self.compute_dtype = compute_dtype(self.precision)
@@ -213,6 +226,11 @@ class PixelDQNAgent:
                                  f"{int(action_spec.space.n)} pixels.")
             self._augment = RandomD4(side, side)
         self.act_in_eval_mode = act_in_eval_mode
+        self.averaged_net: AveragedModel | None = None
+        if average_decay > 0:
+            self.averaged_net = AveragedModel(
+                self.net, multi_avg_fn=get_ema_multi_avg_fn(average_decay), use_buffers=True)
+            self.averaged_net.eval()
         self.step = 0
         self._newest_index: int | None = None
         self._pending: TensorDictBase | None = None
@@ -225,7 +243,7 @@ class PixelDQNAgent:
             replay_capacity=int(replay_capacity), batch_size=int(batch_size),
             prioritized=bool(prioritized), reward_scale=float(reward_scale),
             loss_function=loss_function, augment=bool(augment),
-            use_action_mask=bool(use_action_mask),
+            average_decay=float(average_decay), use_action_mask=bool(use_action_mask),
             precision=self.precision,
         )
 
@@ -331,9 +349,24 @@ class PixelDQNAgent:
         self.step += 1
 
     def update_target(self) -> None:
-        """One tick of the target updater (a hard copy every ``target_update_interval`` ticks,
-        or a soft update); :meth:`optimizer_step` calls it unless told not to."""
+        """The updates that read the step's final parameters psi_{t+1}: one tick of the target
+        updater (a hard copy every ``target_update_interval`` ticks, or a soft update) and of
+        the averaged copy; :meth:`optimizer_step` calls it unless told not to."""
         self.target_updater.step()
+        if self.averaged_net is not None:
+            self.averaged_net.update_parameters(self.net)
+
+    def deployed_actor(self) -> Any | None:
+        """The greedy policy over the averaged network (a ``QValueActor``, eval mode), or
+        ``None`` when ``average_decay`` is 0 (deploy :meth:`act` with ``explore=False`` then).
+
+        The actor shares the averaged network's tensors: it follows later training steps.
+        """
+        if self.averaged_net is None:
+            return None
+        spec = Categorical(self.config["num_actions"], device=self.device)
+        return make_q_actor(self.averaged_net.module, action_spec=spec,
+                            use_action_mask=self.config["use_action_mask"]).eval()
 
     def train_step(self) -> dict[str, float]:
         """``backward()`` then ``optimizer_step()``; returns loss, td_error, step, epsilon.
@@ -359,6 +392,9 @@ class PixelDQNAgent:
             "exploration": self.exploration_module.state_dict(),
             "step": self.step,
             "newest_index": -1 if self._newest_index is None else self._newest_index,
+            **({} if self.averaged_net is None else {
+                "averaged_net": self.averaged_net.module.state_dict(),
+                "averaged_count": int(self.averaged_net.n_averaged)}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -393,6 +429,12 @@ class PixelDQNAgent:
         self.optimizer.load_state_dict(state["optimizer"])
         self.target_updater.load_state_dict(state["target_updater"])
         self.exploration_module.load_state_dict(state["exploration"])
+        if self.averaged_net is not None:
+            if "averaged_net" in state:
+                self.averaged_net.module.load_state_dict(state["averaged_net"])
+                self.averaged_net.n_averaged.fill_(int(state["averaged_count"]))
+            else:  # a state saved without an average: the average starts again from here
+                self.averaged_net.n_averaged.fill_(0)
         self.step = int(state["step"])
         idx = int(state.get("newest_index", -1))
         self._newest_index = None if idx < 0 else idx

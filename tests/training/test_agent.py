@@ -165,3 +165,47 @@ def test_tiny_config_learns_above_random():
     window = collections.deque((s for *_, s in log), maxlen=50)
     rate = sum(window) / len(window)
     assert rate > 2.5 * random_rate, f"windowed success {rate:.2f} vs random {random_rate:.2f}"
+
+
+def test_averaged_network_is_the_ema_of_the_final_parameters():
+    """Oracle: the EMA computed by hand from snapshots of the net after every step."""
+    torch.manual_seed(0)
+    env = fake_suction_env(H)
+    decay = 0.8
+    agent = _agent(env, average_decay=decay, lr=1e-2)
+    td = env.reset()
+    snapshots = []
+    for _ in range(6):
+        td = _play(agent, env, td, 1)
+        snapshots.append({k: v.detach().clone() for k, v in agent.net.state_dict().items()})
+    expected = {k: v.float() for k, v in snapshots[0].items()}  # the first update copies
+    for snap in snapshots[1:]:
+        expected = {k: decay * expected[k] + (1 - decay) * snap[k].float() for k in expected}
+    got = agent.averaged_net.module.state_dict()
+    for name in ("color_trunk.0.weight", "head.2.bias", "depth_trunk.1.running_mean"):
+        torch.testing.assert_close(got[name], expected[name], rtol=1e-5, atol=1e-6)
+        assert not torch.allclose(got[name], agent.net.state_dict()[name])  # not the last net
+    # the deployed actor scores with the averaged weights, in eval mode
+    actor = agent.deployed_actor()
+    assert not actor.training
+    obs = env.reset()
+    with torch.no_grad():
+        q = agent.averaged_net.module.eval()(obs["color_heightmap"][None].float(),
+                                             obs["depth_heightmap"][None])
+    assert int(actor(obs.clone())["action"]) == int(q.flatten().argmax())
+    # state round trip: the average and its count come back; a state without one restarts it
+    other = _agent(env, average_decay=decay)
+    other.load_state_dict(agent.state_dict())
+    assert int(other.averaged_net.n_averaged) == 6
+    torch.testing.assert_close(other.averaged_net.module.state_dict()["head.2.bias"],
+                               got["head.2.bias"])
+    plain = _agent(env).state_dict()
+    assert "averaged_net" not in plain and _agent(env).deployed_actor() is None
+    other.load_state_dict(plain)
+    assert int(other.averaged_net.n_averaged) == 0
+
+
+@pytest.mark.parametrize("decay", [1.0, -0.1, float("nan"), float("inf")])
+def test_bad_average_decay_is_refused(decay):
+    with pytest.raises(ValueError, match="average_decay must be in"):
+        _agent(fake_suction_env(H), average_decay=decay)

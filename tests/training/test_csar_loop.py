@@ -173,12 +173,14 @@ def test_robot_fault_rebuilds_env_and_retries_pick():
 
 @pytest.mark.parametrize("order", ["cta", "atc"])
 def test_target_copies_the_mixed_parameters(order):
-    """A hard target copy in an iteration takes psi_{t+1}, after the mix, in both orders."""
+    """A hard target copy in an iteration takes psi_{t+1}, after the mix, in both orders; so
+    does the averaged deploy copy (its first update copies)."""
     torch.manual_seed(0)
     agents = [
         PixelDQNAgent(SuctionNet("lite", heightmap_size=H, lite_width=4),
                       action_spec=fake_suction_env(H).action_spec, lr=0.05, momentum=0.0,
-                      batch_size=2, replay_capacity=50, target_update_interval=1)
+                      batch_size=2, replay_capacity=50, target_update_interval=1,
+                      average_decay=0.9)
         for _ in range(3)
     ]
     with torch.no_grad():
@@ -196,3 +198,7 @@ def test_target_copies_the_mixed_parameters(order):
         for key, value in online.items(include_nested=True, leaves_only=True):
             if value.is_floating_point():
                 torch.testing.assert_close(target.get(key), value, rtol=0, atol=0)
+        averaged = dict(a.averaged_net.module.named_parameters())
+        for name, value in a.net.named_parameters():
+            torch.testing.assert_close(averaged[name], value, rtol=0, atol=0)
+

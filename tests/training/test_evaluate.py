@@ -173,6 +173,8 @@ def test_load_policy_deploys_the_greedy_agent_and_the_cells_smoke(tmp_path):
         env.close()
     with pytest.raises(ValueError, match="no 'sim0'"):
         load_policy(run, "sim0")
+    with pytest.raises(ValueError, match="kept no averaged network"):
+        load_policy(run, "real", averaged=True)
     cfg = OmegaConf.load(run / "config.yaml")
     res = evaluate_cells({"learned": actor, **make_baselines(("random", "heuristic"))}, cfg,
                          robots=("sim",), object_sets=("cubes", "novel"), num_scenes=2,
@@ -269,3 +271,33 @@ def test_eval_env_of_a_cell_under_a_struct_config():
     finally:
         env.close()
     assert "object_set" not in cfg.env.sim  # the run's config is not modified
+
+
+def test_load_policy_deploys_the_averaged_network_where_the_run_kept_one(tmp_path):
+    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=["strategy=sim_to_real"])
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    from hydra.utils import instantiate
+
+    torch.manual_seed(2)
+    agent = PixelDQNAgent(instantiate(cfg.net), action_spec=SimUR5Env(**SIM32).action_spec,
+                          average_decay=0.5)
+    agent.averaged_net.update_parameters(agent.net)
+    with torch.no_grad():  # the last weights move away from the average
+        for p in agent.net.parameters():
+            p.add_(torch.randn_like(p))
+    save_checkpoint(run / "final.pt", {"agents": [agent.state_dict()], "names": ["real"],
+                                       "agent_of_env": [0], "main": "real",
+                                       "strategy": "sim_to_real"})
+    env = SimUR5Env(**SIM32)
+    try:
+        td = env.reset()
+        q_avg = load_policy(run, "real")(td.clone())["action_value"]
+        q_last = load_policy(run, "real", averaged=False)(td.clone())["action_value"]
+        torch.testing.assert_close(q_avg, agent.deployed_actor()(td.clone())["action_value"])
+        torch.testing.assert_close(q_last, agent.net.eval()(td["color_heightmap"][None],
+                                                            td["depth_heightmap"][None]).flatten())
+        assert not torch.allclose(q_avg, q_last)
+    finally:
+        env.close()

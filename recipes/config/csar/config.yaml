@@ -54,6 +54,7 @@ agent:                    # PixelDQNAgent kwargs
   reward_scale: 5.0e-4    # 2000 -> 1 inside the Huber loss; every committed csar_* result
                           # used it (pretrain_sim's 1.0 is for its lr 1e-4: README)
   augment: true           # random flip / quarter turn of each replayed transition (RandomD4)
+  average_decay: 0.98     # deploy / evaluate an EMA of the weights (~50 steps); 0: the last ones
   precision: auto         # fp32 | bf16 | auto: bf16 where native (docs/performance.md)
 
 consensus:
