@@ -14,7 +14,9 @@ Sets, selected by name:
 - ``"cylinders"``: radius 2.0-3.0 cm, height 3-6 cm;
 - ``"novel"``: irregular shapes of different heights, generated: random convex prisms
   (5-8 sides), L-shapes, two-level stepped blocks and hexagonal prisms, 2.5-7 cm high;
-- ``"mixed"``: cubes, cylinders and novel shapes in turn (training on varied shapes).
+- ``"mixed"``: cubes, cylinders and novel shapes in turn (training on varied shapes);
+- ``"unseen"``: crosses and T-shapes (two welded boxes, 2.5-7 cm high), a family that no other
+  set, ``"mixed"`` included, contains: the test of generalization to shapes never trained on.
 
 ``footprint_scale`` (cylinders and novel shapes) enlarges the flat tops without changing the
 heights: cross-sections (radii, arm and step widths) by ``s``, lengths along an L's arm or a
@@ -34,7 +36,7 @@ __all__ = ["MAX_OBJECT_HEIGHT", "ObjectPart", "ObjectSpec", "OBJECT_SETS",
            "REAL_CELL_FOOTPRINT_SCALE", "make_object_specs", "max_footprint_radius",
            "top_centres", "top_inradius"]
 
-OBJECT_SETS = ("cubes", "cylinders", "novel", "mixed")
+OBJECT_SETS = ("cubes", "cylinders", "novel", "mixed", "unseen")
 #: Footprint scale of the simulated real cell's cylinders and novel shapes (see module doc).
 REAL_CELL_FOOTPRINT_SCALE = 1.5
 #: the tallest object any set makes (novel shapes: 2.5-7 cm; cylinders: 3-6 cm), in metres
@@ -154,12 +156,31 @@ def _novel(rng, k: int, scale: float = 1.0) -> ObjectSpec:
                       meta={"kind": kind})
 
 
+def _unseen(rng, k: int, scale: float = 1.0) -> ObjectSpec:
+    kind = ("cross", "t_shape")[k % 2]
+    height = float(rng.uniform(0.025, MAX_OBJECT_HEIGHT))
+    long = math.sqrt(scale)
+    a = float(rng.uniform(0.055, 0.07)) * long  # arm / bar length
+    w = float(rng.uniform(0.025, 0.032)) * scale  # arm width
+    hz = height / 2
+    if kind == "cross":  # two arms crossing at the centre
+        parts = (ObjectPart("box", (0.0, 0.0, hz), half_extents=(a / 2, w / 2, hz)),
+                 ObjectPart("box", (0.0, 0.0, hz), half_extents=(w / 2, a / 2, hz)))
+        radius = math.hypot(a / 2, w / 2)
+    else:  # a bar along x at +y, and a stem down its middle
+        parts = (ObjectPart("box", (0.0, (a - w) / 2, hz), half_extents=(a / 2, w / 2, hz)),
+                 ObjectPart("box", (0.0, -w / 2, hz), half_extents=(w / 2, (a - w) / 2, hz)))
+        radius = a / math.sqrt(2.0)
+    return ObjectSpec(f"{kind}_{k}", parts, height, radius, _color(rng), mass=0.08,
+                      meta={"kind": kind})
+
+
 def make_object_specs(
     object_set: str, num_objects: int, rng: np.random.Generator, *, size: float = 0.05,
     footprint_scale: float = 1.0,
 ) -> list[ObjectSpec]:
     """``num_objects`` shapes of ``object_set`` (``"cubes"``, ``"cylinders"``, ``"novel"``,
-    ``"mixed"``).
+    ``"mixed"``, ``"unseen"``).
 
     ``footprint_scale`` enlarges the tops of cylinders and novel shapes (module doc); the
     random draws do not depend on it, so a seed gives the same scene at every scale.
@@ -170,6 +191,8 @@ def make_object_specs(
         ['hexagon', 'l_shape', 'prism', 'stepped']
         >>> [s.name for s in make_object_specs("mixed", 4, np.random.default_rng(0))]
         ['cube_0', 'cylinder_1', 'prism_0', 'cube_3']
+        >>> [s.name for s in make_object_specs("unseen", 3, np.random.default_rng(0))]
+        ['cross_0', 't_shape_1', 'cross_2']
     """
     if object_set not in OBJECT_SETS:
         raise ValueError(
@@ -194,6 +217,8 @@ def make_object_specs(
                 for k in range(num_objects)]
     if object_set == "cylinders":
         return [_cylinder(rng, k, footprint_scale) for k in range(num_objects)]
+    if object_set == "unseen":
+        return [_unseen(rng, k, footprint_scale) for k in range(num_objects)]
     return [_novel(rng, k, footprint_scale) for k in range(num_objects)]
 
 
@@ -213,6 +238,8 @@ def max_footprint_radius(object_set: str, *, size: float = 0.05,
         return 0.03 * s
     if object_set == "mixed":
         return max(size / math.sqrt(2.0), max_footprint_radius("novel", footprint_scale=s))
+    if object_set == "unseen":
+        return max(math.hypot(0.035 * long, 0.016 * s), 0.07 * long / math.sqrt(2.0))
     return max(0.035 * s, 0.032 * s, 0.07 * long / math.sqrt(2.0),
                math.hypot(0.065 * s / 2, 0.045 * long / 2))
 

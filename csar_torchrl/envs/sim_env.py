@@ -32,7 +32,8 @@ class SimUR5Env(SuctionPickEnv):
         workspace_size: side of the square workspace (metres), default 0.448.
         workspace_center: ``(x, y)`` of the workspace centre in the robot base frame.
         table_height: z of the table surface.
-        object_set: ``"cubes"``, ``"cylinders"`` or ``"novel"``.
+        object_set: a set of :mod:`~csar_torchrl.envs.objects`: ``"cubes"``, ``"cylinders"``,
+            ``"novel"``, ``"mixed"`` or ``"unseen"``.
         num_objects: objects per episode (default 10).
         object_size: cube side (metres), default 0.05 (the paper's real cubes: 0.065).
         camera: ``"pinhole"`` (640x480 RGB-D + projection) or ``"orthographic"`` (fast:

@@ -82,8 +82,9 @@ class RealUR5Env(SuctionPickEnv):
             the heightmap grid, as in ``SimUR5Env``.
         reality_gap: a :class:`~csar_torchrl.envs.real.sim_hardware.RealityGap` or its scale
             (simulated hardware only).
-        object_set: the simulated cell's objects: ``"cubes"`` (default), ``"cylinders"`` or
-            ``"novel"`` (the sim's sets, :mod:`csar_torchrl.envs.objects`); simulated only.
+        object_set: the simulated cell's objects: ``"cubes"`` (default), ``"cylinders"``,
+            ``"novel"``, ``"unseen"`` (the sim's sets, :mod:`csar_torchrl.envs.objects`);
+            simulated only.
         num_objects, object_size: the objects (simulated: created; real: counted) and the cube
             side.
         camera_resolution: simulated camera ``(width, height)``.

@@ -410,9 +410,9 @@ class SimulatedHardware(HardwareSource):
 
     Keyword Args:
         reality_gap: a :class:`RealityGap` or its ``scale`` as a float.
-        object_set: ``"cubes"`` (default), ``"cylinders"`` or ``"novel"`` — the sim's object sets
+        object_set: ``"cubes"`` (default), ``"cylinders"``, ``"novel"``, ``"unseen"`` — the sim's sets
             (:func:`~csar_torchrl.envs.objects.make_object_specs`).
-        footprint_scale: top enlargement of the cylinders and novel shapes (default
+        footprint_scale: top enlargement of the non-cube shapes (default
             :data:`~csar_torchrl.envs.objects.REAL_CELL_FOOTPRINT_SCALE`; 1 = the sim's sizes).
         num_objects: objects on the table.
         object_size: cube side (default 0.065 m, the paper's real cubes; cubes only).

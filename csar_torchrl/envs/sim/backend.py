@@ -38,7 +38,8 @@ class PyBulletBackend(SuctionBackend):
         workspace: the heightmap grid and table height.
 
     Keyword Args:
-        object_set: ``"cubes"``, ``"cylinders"`` or ``"novel"``.
+        object_set: a set of :mod:`~csar_torchrl.envs.objects` (``"cubes"``, ``"cylinders"``,
+            ``"novel"``, ``"mixed"``, ``"unseen"``).
         num_objects: objects per episode.
         object_size: cube side (metres) for ``"cubes"``.
         camera: ``"pinhole"`` (render RGB-D, project with :mod:`~csar_torchrl.envs.heightmap`)

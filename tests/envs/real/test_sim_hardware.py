@@ -21,7 +21,7 @@ def _cell(object_set: str, seed: int, n: int = 6) -> tuple[SimulatedHardware, Re
     return hw, RealUR5Env.fast(hardware=hw, num_objects=n)
 
 
-@pytest.mark.parametrize("object_set", ["cylinders", "novel"])
+@pytest.mark.parametrize("object_set", ["cylinders", "novel", "unseen"])
 def test_every_top_leaves_room_for_the_13mm_rim_cup(object_set):
     hw = SimulatedHardware(WS, camera_resolution=(32, 18), num_objects=8, object_set=object_set)
     try:

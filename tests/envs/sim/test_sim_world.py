@@ -48,6 +48,10 @@ def test_object_sets():
     assert all(s.parts[0].kind == "cylinder" for s in cyl)
     novel = make_object_specs("novel", 8, rng)
     assert len({round(s.height, 3) for s in novel}) >= 6  # different heights
+    unseen = make_object_specs("unseen", 6, rng)
+    assert {s.meta["kind"] for s in unseen} == {"cross", "t_shape"}
+    trained_on = {s.meta.get("kind") for s in make_object_specs("mixed", 60, rng)}
+    assert not trained_on & {"cross", "t_shape"}  # no set trained on contains them
     with pytest.raises(ValueError, match="Unknown object set 'spheres'"):
         make_object_specs("spheres", 3, rng)
 
@@ -90,7 +94,7 @@ def test_known_scene_heightmaps_paper_config():
         env.close()
 
 
-@pytest.mark.parametrize("object_set", ["cylinders", "novel"])
+@pytest.mark.parametrize("object_set", ["cylinders", "novel", "unseen"])
 def test_other_object_sets_render_flat_tops(object_set):
     env = SimUR5Env(heightmap_size=64, heightmap_resolution=0.007, camera="orthographic",
                     motion="kinematic", object_set=object_set, num_objects=6)
@@ -159,6 +163,11 @@ def test_top_centres_match_the_shapes_geometry():
         c = -a / 2 + w / 2 + d
         np.testing.assert_allclose(top_centres(ell), [[c, c]], atol=7e-4)
         assert top_inradius(ell) == pytest.approx(w / 2 + d, abs=7e-4)
+        cross = make_object_specs("unseen", 1, np.random.default_rng(seed))[0]
+        w = 2 * cross.parts[0].half_extents[1]
+        np.testing.assert_allclose(top_centres(cross), [[0.0, 0.0]], atol=7e-4)
+        # the disc at the crossing touches the four inner corners, w/2 * sqrt(2) away
+        assert top_inradius(cross) == pytest.approx(w / math.sqrt(2), abs=7e-4)
 
 
 def test_graded_reward_is_measured_to_the_top_a_stepped_block_offers():
