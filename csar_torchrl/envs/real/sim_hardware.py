@@ -410,8 +410,8 @@ class SimulatedHardware(HardwareSource):
 
     Keyword Args:
         reality_gap: a :class:`RealityGap` or its ``scale`` as a float.
-        object_set: ``"cubes"`` (default), ``"cylinders"``, ``"novel"``, ``"unseen"`` — the sim's sets
-            (:func:`~csar_torchrl.envs.objects.make_object_specs`).
+        object_set: ``"cubes"`` (default), ``"cylinders"``, ``"novel"``, ``"unseen"``: the
+            sim's sets (:func:`~csar_torchrl.envs.objects.make_object_specs`).
         footprint_scale: top enlargement of the non-cube shapes (default
             :data:`~csar_torchrl.envs.objects.REAL_CELL_FOOTPRINT_SCALE`; 1 = the sim's sizes).
         num_objects: objects on the table.
