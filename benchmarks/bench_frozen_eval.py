@@ -9,6 +9,10 @@
     python benchmarks/bench_frozen_eval.py diagnose --run runs/bench_frozen_eval/seed0
     # the real cell's robot reset: bin picks that fail (objects that never come back)
     python benchmarks/bench_frozen_eval.py reset
+    # the heuristic through the lite net's stride-2 / stride-4 Q-map (resolution as the limit?)
+    python benchmarks/bench_frozen_eval.py bottleneck
+    # finished runs' frozen agents and the baselines on shapes no agent trained on
+    python benchmarks/bench_frozen_eval.py unseen --run runs/bench_frozen_eval/seed0-default ...
     # merge what exists into benchmarks/results/frozen_eval.{json,md,png}
     python benchmarks/bench_frozen_eval.py report
 
@@ -44,6 +48,9 @@ REPO = Path(__file__).resolve().parents[1]
 CSAR_CONFIG = REPO / "recipes" / "config" / "csar"
 RESULTS = REPO / "benchmarks" / "results"
 PARTS = RESULTS / "frozen_eval_parts"
+#: the default before the flat-top-centre sim reward and the averaged deployed network: the
+#: ablations measured then are paired against it, and the new default against it too
+PREVIOUS_DEFAULT = "previous default (box-centre sim reward, last weights)"
 CELLS = dict(robots=("sim", "real"), object_sets=("cubes", "cylinders", "novel"),
              num_scenes=20, picks_per_scene=5)
 
@@ -134,6 +141,59 @@ def memory(args) -> None:
     print(format_table(res))
 
 
+def bottleneck(args) -> None:
+    """The depth heuristic through a stride-s Q-map: is the lite net's output resolution the
+    limit? Its scores are average-pooled s x s and upsampled bilinearly as SuctionNet does."""
+    import torch.nn.functional as F
+
+    from csar_torchrl.modules import DepthHeuristicPolicy
+
+    class Pooled(DepthHeuristicPolicy):
+        def __init__(self, stride: int) -> None:
+            super().__init__()
+            self.stride = stride
+
+        def forward(self, td):
+            td = super().forward(td)
+            v = td["action_value"]
+            size = tuple(td["depth_heightmap"].shape[-2:])
+            q = F.avg_pool2d(v.reshape(-1, 1, *size), self.stride)
+            q = F.interpolate(q, size=size, mode="bilinear", align_corners=False).reshape(v.shape)
+            td["action_value"], td["action"] = q, q.argmax(-1)
+            return td
+
+    def factory(stride: int):
+        return lambda env: Pooled(stride)
+
+    policies = {f"heuristic through a stride-{s} Q-map": factory(s) for s in (2, 4)}
+    res = evaluate_cells(policies, _cfg([]), progress=print, **CELLS)
+    write_json(PARTS / "bottleneck.json", {
+        "command": "python benchmarks/bench_frozen_eval.py bottleneck", "results": res,
+        "machine": machine_info()})
+    print(format_table(res))
+
+
+def unseen(args) -> None:
+    """Finished runs' frozen agents and the baselines on shapes no agent trained on."""
+    from omegaconf import OmegaConf
+
+    runs = [Path(r) for r in args.run]
+    cfg = OmegaConf.load(runs[0] / "config.yaml")
+    policies = {}
+    for r in runs:
+        for robot in args.robots_of_run.split(","):
+            policies[f"csar {robot} (frozen), {r.name}"] = load_policy(r, robot)
+    policies.update(make_baselines())
+    res = evaluate_cells(policies, cfg, progress=print,
+                         **dict(CELLS, object_sets=("unseen",)))
+    write_json(PARTS / f"unseen{args.tag}.json", {
+        "command": "python benchmarks/bench_frozen_eval.py unseen "
+                   + " ".join(f"--run {r}" for r in args.run)
+                   + f" --robots-of-run {args.robots_of_run}",
+        "results": res, "machine": machine_info()})
+    print(format_table(res))
+
+
 def diagnose(args) -> None:
     from omegaconf import OmegaConf
 
@@ -187,7 +247,8 @@ def reset_count(args) -> None:
 
 
 def paired_differences(variants: dict, *, policy: str = "csar real (frozen)",
-                       baseline: str = "default", n_boot: int = 10_000) -> dict:
+                       baseline: str = "default", only: tuple[str, ...] | None = None,
+                       n_boot: int = 10_000) -> dict:
     """Each variant minus ``baseline``, per cell, paired by seed (same seeds, same scenes).
 
     The 95 % interval is a bootstrap over the paired seeds (resampling seeds; the picks within a
@@ -198,7 +259,7 @@ def paired_differences(variants: dict, *, policy: str = "csar real (frozen)",
             if policy in p["results"]}
     out = {}
     for key, ps in variants.items():
-        if key == baseline:
+        if key == baseline or (only is not None and key not in only):
             continue
         other = {p["seed"]: p["results"][policy] for p in ps if policy in p["results"]}
         seeds = sorted(set(base) & set(other))
@@ -222,6 +283,7 @@ def report(args) -> None:
     if not parts:
         raise SystemExit(f"no parts in {PARTS}; run `baselines` and/or `train` first.")
     reset = parts.pop("reset", None)  # counts, not a policy table
+    unseen_parts = {k: parts.pop(k) for k in list(parts) if k.startswith("unseen")}
     diagnoses = {k: parts.pop(k) for k in list(parts) if k.startswith("diagnose-")}
     table: dict[str, dict] = {}
     if "baselines" in parts:
@@ -251,14 +313,27 @@ def report(args) -> None:
             for p in ps}
         seeds_summary[f"online steps to 80 %, {key}"] = {
             str(p["seed"]): p["online_steps_to_threshold"].get("real") for p in ps}
-    paired = paired_differences(variants)
+    previous = tuple(k for k in variants if k.startswith("previous default"))
+    paired = {**paired_differences(variants, only=tuple(k for k in variants if k not in previous)),
+              **paired_differences(variants, baseline=PREVIOUS_DEFAULT,
+                                   only=previous + ("default",))}
+    # the averaged network against the last weights of the same runs
+    lw = "csar real (frozen, last weights)"
+    with_last = [p for p in variants.get("default", []) if lw in p["results"]]
+    if with_last:
+        last = [{**p, "results": {"csar real (frozen)": p["results"][lw]}} for p in with_last]
+        paired.update(paired_differences({"default, last weights": last,
+                                          "default": variants["default"]}))
+    unseen_table = {pol: row for p in unseen_parts.values() for pol, row in p["results"].items()}
     md = format_table(table)
+    if unseen_table:
+        md += "\n\nShapes no agent trained on (crosses, T-shapes):\n\n" + format_table(unseen_table)
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "frozen_eval.md").write_text(md + "\n")
     write_json(RESULTS / "frozen_eval.json", {
         "commands": {k: v.get("command") for k, v in parts.items()}, "table": table,
         "over_seeds": seeds_summary, "paired_vs_default": paired, "reset_from_bin": reset,
-        "failure_diagnosis": diagnoses,
+        "failure_diagnosis": diagnoses, "unseen_shapes": unseen_table,
         "parts": parts,
         "machine": machine_info()})
     plot_eval_table(table, RESULTS / "frozen_eval.png")
@@ -295,12 +370,18 @@ def main() -> None:
     m.add_argument("--radius", type=int, default=2)
     m.add_argument("--robots", default="real")
     m.add_argument("--tag", default="", help="suffix of the part file (several run sets)")
+    sub.add_parser("bottleneck")
+    u = sub.add_parser("unseen")
+    u.add_argument("--run", action="append", required=True)
+    u.add_argument("--robots-of-run", default="real", help="whose frozen agents, e.g. real,sim0")
+    u.add_argument("--tag", default="", help="suffix of the part file (several run sets)")
     sub.add_parser("reset")
     sub.add_parser("report")
     args = p.parse_args()
     torch.set_num_threads(1)
     {"baselines": baselines, "train": train_run, "diagnose": diagnose,
-     "reset": reset_count, "report": report, "memory": memory}[args.cmd](args)
+     "reset": reset_count, "report": report, "memory": memory, "unseen": unseen,
+     "bottleneck": bottleneck}[args.cmd](args)
 
 
 if __name__ == "__main__":
