@@ -286,8 +286,9 @@ def report(args) -> None:
     unseen_parts = {k: parts.pop(k) for k in list(parts) if k.startswith("unseen")}
     diagnoses = {k: parts.pop(k) for k in list(parts) if k.startswith("diagnose-")}
     table: dict[str, dict] = {}
-    if "baselines" in parts:
-        table.update(parts["baselines"]["results"])
+    for k in ("baselines", "bottleneck"):
+        if k in parts:
+            table.update(parts[k]["results"])
     for k in [k for k in parts if k.startswith("memory-")]:
         for pol, row in parts[k]["results"].items():
             table[f"{pol}, failure memory r={parts[k]['avoid_failed_radius']}"] = row
