@@ -15,9 +15,11 @@ from csar_torchrl.modules.precision import (
     resolve_precision,
 )
 from csar_torchrl.modules.suction_net import SuctionNet
+from csar_torchrl.modules.symmetrize import D4Average
 
 __all__ = [
     "SuctionNet",
+    "D4Average",
     "DepthHeuristicPolicy",
     "flat_top_centre",
     "flat_top_scores",
