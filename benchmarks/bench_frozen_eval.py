@@ -141,6 +141,25 @@ def memory(args) -> None:
     print(format_table(res))
 
 
+def d4(args) -> None:
+    """Finished runs' frozen real agents with and without test-time D4 averaging."""
+    from omegaconf import OmegaConf
+
+    runs = [Path(r) for r in args.run]
+    cfg = OmegaConf.load(runs[0] / "config.yaml")
+    policies = {}
+    for r in runs:
+        policies[f"csar real (frozen), {r.name}"] = load_policy(r, "real")
+        policies[f"csar real (frozen) + D4 average, {r.name}"] = load_policy(r, "real",
+                                                                              d4_average=True)
+    res = evaluate_cells(policies, cfg, progress=print, **CELLS)
+    write_json(PARTS / f"d4{args.tag}.json", {
+        "command": "python benchmarks/bench_frozen_eval.py d4 "
+                   + " ".join(f"--run {r}" for r in args.run),
+        "results": res, "machine": machine_info()})
+    print(format_table(res))
+
+
 def bottleneck(args) -> None:
     """The depth heuristic through a stride-s Q-map: is the lite net's output resolution the
     limit? Its scores are average-pooled s x s and upsampled bilinearly as SuctionNet does."""
@@ -286,7 +305,7 @@ def report(args) -> None:
     unseen_parts = {k: parts.pop(k) for k in list(parts) if k.startswith("unseen")}
     diagnoses = {k: parts.pop(k) for k in list(parts) if k.startswith("diagnose-")}
     table: dict[str, dict] = {}
-    for k in ("baselines", "bottleneck"):
+    for k in ("baselines", "bottleneck", "d4"):
         if k in parts:
             table.update(parts[k]["results"])
     for k in [k for k in parts if k.startswith("memory-")]:
@@ -372,6 +391,9 @@ def main() -> None:
     m.add_argument("--robots", default="real")
     m.add_argument("--tag", default="", help="suffix of the part file (several run sets)")
     sub.add_parser("bottleneck")
+    d4p = sub.add_parser("d4")
+    d4p.add_argument("--run", action="append", required=True)
+    d4p.add_argument("--tag", default="")
     u = sub.add_parser("unseen")
     u.add_argument("--run", action="append", required=True)
     u.add_argument("--robots-of-run", default="real", help="whose frozen agents, e.g. real,sim0")
@@ -382,7 +404,7 @@ def main() -> None:
     torch.set_num_threads(1)
     {"baselines": baselines, "train": train_run, "diagnose": diagnose,
      "reset": reset_count, "report": report, "memory": memory, "unseen": unseen,
-     "bottleneck": bottleneck}[args.cmd](args)
+     "bottleneck": bottleneck, "d4": d4}[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -80,7 +80,7 @@ def _agent_state(run_dir: Path, cfg, robot: str, step: int | None) -> dict[str, 
 
 def load_policy(
     run_dir: str | os.PathLike, robot: str = "real", *, step: int | None = None,
-    averaged: bool | None = None, device: str | torch.device = "cpu",
+    averaged: bool | None = None, d4_average: bool = False, device: str | torch.device = "cpu",
 ) -> TensorDictModuleBase:
     """The deployed greedy policy of ``robot`` in a run folder (a TorchRL ``QValueActor``).
 
@@ -91,7 +91,9 @@ def load_policy(
 
     ``averaged``: the agent's averaged network (``agent.average_decay > 0``) or the trained net
     itself; ``None`` (default) takes the averaged one where the run kept one, which is what
-    the run's own frozen evaluation scored.
+    the run's own frozen evaluation scored. ``d4_average``: act on the Q-map averaged over the
+    heightmap's 8 flips and quarter turns (:class:`~csar_torchrl.modules.D4Average`, 8 forward
+    passes per action).
 
     Raises:
         CheckpointError: the checkpoint is missing, corrupted or does not fit the config.
@@ -102,7 +104,7 @@ def load_policy(
     """
     from hydra.utils import instantiate
 
-    from csar_torchrl.modules import make_q_actor
+    from csar_torchrl.modules import D4Average, make_q_actor
 
     run_dir = Path(run_dir)
     cfg = _run_config(run_dir)
@@ -120,6 +122,8 @@ def load_policy(
             f"({str(err).splitlines()[0]}); was config.yaml edited after training?"
         ) from err
     net = net.to(device).eval()
+    if d4_average:
+        net = D4Average(net).eval()
     from torchrl.data import Categorical
 
     n = int(state["config"]["num_actions"])

@@ -299,5 +299,13 @@ def test_load_policy_deploys_the_averaged_network_where_the_run_kept_one(tmp_pat
         torch.testing.assert_close(q_last, agent.net.eval()(td["color_heightmap"][None],
                                                             td["depth_heightmap"][None]).flatten())
         assert not torch.allclose(q_avg, q_last)
+        q_d4 = load_policy(run, "real", d4_average=True)(td.clone())["action_value"]
+        turned = td.clone()  # the D4-averaged Q-map turns with the scene
+        for key in ("color_heightmap", "depth_heightmap"):
+            turned[key] = torch.rot90(td[key], 1, (-2, -1))
+        q_d4_turned = load_policy(run, "real", d4_average=True)(turned)["action_value"]
+        torch.testing.assert_close(torch.rot90(q_d4.view(32, 32), 1, (0, 1)),
+                                   q_d4_turned.view(32, 32), atol=1e-5, rtol=1e-5)
+        assert not torch.allclose(q_d4, q_avg)
     finally:
         env.close()
