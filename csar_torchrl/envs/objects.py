@@ -160,7 +160,9 @@ def _unseen(rng, k: int, scale: float = 1.0) -> ObjectSpec:
     kind = ("cross", "t_shape")[k % 2]
     height = float(rng.uniform(0.025, MAX_OBJECT_HEIGHT))
     long = math.sqrt(scale)
-    a = float(rng.uniform(0.055, 0.07)) * long  # arm / bar length
+    # arm / bar length; a T's corners are a / sqrt(2) out, so its bar stays shorter (10 fit
+    # the sim's workspace)
+    a = float(rng.uniform(0.055, 0.07) if kind == "cross" else rng.uniform(0.05, 0.06)) * long
     w = float(rng.uniform(0.025, 0.032)) * scale  # arm width
     hz = height / 2
     if kind == "cross":  # two arms crossing at the centre
@@ -239,7 +241,7 @@ def max_footprint_radius(object_set: str, *, size: float = 0.05,
     if object_set == "mixed":
         return max(size / math.sqrt(2.0), max_footprint_radius("novel", footprint_scale=s))
     if object_set == "unseen":
-        return max(math.hypot(0.035 * long, 0.016 * s), 0.07 * long / math.sqrt(2.0))
+        return max(math.hypot(0.035 * long, 0.016 * s), 0.06 * long / math.sqrt(2.0))
     return max(0.035 * s, 0.032 * s, 0.07 * long / math.sqrt(2.0),
                math.hypot(0.065 * s / 2, 0.045 * long / 2))
 
