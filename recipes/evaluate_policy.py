@@ -4,6 +4,7 @@
     python recipes/evaluate_policy.py run_dir=runs/csar/<run> robot=sim0 step=150
     python recipes/evaluate_policy.py                                      # baselines only
     python recipes/evaluate_policy.py preset=smoke                         # < 1 min
+    python recipes/evaluate_policy.py run_dir=... d4_average=true avoid_failed_radius=2
 
 Every policy (the run's agent, loaded with ``load_policy``: BatchNorm in eval mode, greedy, no
 learning; uniform random; the depth heuristic; the ground-truth oracle) picks on the same
@@ -38,7 +39,8 @@ def main(cfg: DictConfig) -> None:
     if cfg.run_dir:
         run = Path(cfg.run_dir)
         env_cfg = OmegaConf.load(run / "config.yaml")  # the cells of the run's own envs
-        policies[f"{cfg.robot} ({run.name})"] = load_policy(run, cfg.robot, step=cfg.step)
+        policies[f"{cfg.robot} ({run.name})"] = load_policy(
+            run, cfg.robot, step=cfg.step, averaged=cfg.averaged, d4_average=cfg.d4_average)
         out = Path(cfg.out_dir or run / "eval")
     else:
         env_cfg = compose_csar_config(CSAR_CONFIG, preset=cfg.csar_preset)
@@ -47,7 +49,8 @@ def main(cfg: DictConfig) -> None:
     res = evaluate_cells(policies, env_cfg, robots=list(cfg.cells),
                          object_sets=list(cfg.object_sets), num_scenes=int(cfg.num_scenes),
                          picks_per_scene=int(cfg.picks_per_scene),
-                         seed_stream=int(cfg.seed_stream), progress=print)
+                         seed_stream=int(cfg.seed_stream),
+                         avoid_failed_radius=int(cfg.avoid_failed_radius), progress=print)
     table = format_table(res)
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.md").write_text(table + "\n")

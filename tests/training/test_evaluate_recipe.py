@@ -17,10 +17,13 @@ def test_evaluate_policy_recipe_smoke(tmp_path):
     out = tmp_path / "eval"
     proc = subprocess.run(
         [sys.executable, str(REPO / "recipes" / "evaluate_policy.py"), "preset=smoke",
-         f"run_dir={run}", f"out_dir={out}", "object_sets=[cubes]"],
+         f"run_dir={run}", f"out_dir={out}", "object_sets=[cubes]", "d4_average=true",
+         "avoid_failed_radius=1"],
         cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    res = json.loads((out / "eval.json").read_text())["results"]
+    written = json.loads((out / "eval.json").read_text())
+    res = written["results"]
+    assert written["config"]["d4_average"] is True and written["config"]["avoid_failed_radius"] == 1
     assert set(res) == {"real (run)", "random", "heuristic", "oracle"}
     assert all(row["sim/cubes"]["num_picks"] == 4 for row in res.values())
     assert res["oracle"]["sim/cubes"]["success"] == 1.0
