@@ -344,6 +344,10 @@ def report(args) -> None:
         last = [{**p, "results": {"csar real (frozen)": p["results"][lw]}} for p in with_last]
         paired.update(paired_differences({"default, last weights": last,
                                           "default": variants["default"]}))
+        # the sim reward's change alone: both deploy their last weights
+        paired.update(paired_differences({"default, last weights": last,
+                                          PREVIOUS_DEFAULT: variants.get(PREVIOUS_DEFAULT, [])},
+                                         baseline=PREVIOUS_DEFAULT))
     unseen_table = {pol: row for p in unseen_parts.values() for pol, row in p["results"].items()}
     md = format_table(table)
     if unseen_table:
