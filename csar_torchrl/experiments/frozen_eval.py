@@ -300,7 +300,8 @@ class FrozenEvalHook:
                                      f"{loop.names}.")
                 agent = loop.agents[loop.agent_of_env[loop.names.index(robot)]]
                 # the policy a user deploys: the averaged network where the agent keeps one
-                deployed = getattr(agent, "deployed_actor", lambda: None)() or agent
+                deployed = getattr(agent, "deployed_actor", lambda: None)()
+                deployed = agent if deployed is None else deployed
                 entry: dict[str, Any] = {"step": int(step), "online": tracker.rate(robot),
                                          "cells": {}}
                 self.history[robot] = [e for e in self.history[robot] if e["step"] < step]
