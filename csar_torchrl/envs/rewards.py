@@ -2,11 +2,13 @@
 
 Sim (graded) reward, CSAR paper section III:
 
-    mu  = xy distance from the suction point to the centre of the suctioned object (the sim
-          backend measures it to the nearest centre of a flat top of the object:
-          csar_torchrl.envs.objects.top_centres; for cubes, the paper's objects, the same)
+    mu  = xy distance from the suction point to the centre of the suctioned object
     r_s = 1 if suction succeeded else 0
     R   = r_s * (2000 if mu <= 5 mm, 1000 if mu <= 10 mm, 100 if mu <= 15 mm, else 1)
+
+The sim backend measures mu to the nearest centre of a flat top of the object
+(:func:`csar_torchrl.envs.objects.top_centres`): for cubes, the paper's objects, that is their
+centre.
 
 Real (binary) reward: ``R = r_s * 2000`` (a real robot has no ground-truth object centre).
 """
