@@ -18,7 +18,7 @@ Sets, selected by name:
 - ``"unseen"``: crosses and T-shapes (two welded boxes, 2.5-7 cm high), a family that no other
   set, ``"mixed"`` included, contains: the test of generalization to shapes never trained on.
 
-``footprint_scale`` (cylinders and novel shapes) enlarges the flat tops without changing the
+``footprint_scale`` (every set but cubes) enlarges the flat tops without changing the
 heights: cross-sections (radii, arm and step widths) by ``s``, lengths along an L's arm or a
 block's long side by ``sqrt(s)``. The sim's sets use 1; the simulated real cell uses
 :data:`REAL_CELL_FOOTPRINT_SCALE` so that every top has room for a real 13 mm-rim cup
@@ -184,7 +184,7 @@ def make_object_specs(
     """``num_objects`` shapes of ``object_set`` (``"cubes"``, ``"cylinders"``, ``"novel"``,
     ``"mixed"``, ``"unseen"``).
 
-    ``footprint_scale`` enlarges the tops of cylinders and novel shapes (module doc); the
+    ``footprint_scale`` enlarges the tops of every shape but cubes (module doc); the
     random draws do not depend on it, so a seed gives the same scene at every scale.
 
     Examples:
