@@ -297,6 +297,61 @@ def paired_differences(variants: dict, *, policy: str = "csar real (frozen)",
     return out
 
 
+SUMMARY_ROWS = (  # (label, key in the report's over-seeds summary or its table)
+    ("depth heuristic", "heuristic"),
+    ("ground-truth oracle", "oracle"),
+    ("pre-trained start", "pre-trained start, default"),
+    ("CSAR real, default", "csar real (frozen), default"),
+    ("CSAR real, last weights", "csar real (frozen, last weights), default"),
+    ("CSAR real, previous default", f"csar real (frozen), {PREVIOUS_DEFAULT}"),
+    ("CSAR real, 1 sim agent", "csar real (frozen), num_sim_1"),
+    ("CSAR real, 5 sim agents", "csar real (frozen), num_sim_5"),
+    ("CSAR real, pre-training 0.7", "csar real (frozen), pretrain_0.7"),
+    ("sim-to-real (real alone)", "csar real (frozen), sim_to_real"),
+)
+
+
+def plot_summary(over_seeds: dict, table: dict, path: Path) -> Path:
+    """Grouped bars per cell: the mean over seeds of each variant, whiskers to its worst and
+    best seed (the baselines: one evaluation, no whiskers)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cells = ["real/cubes", "real/cylinders", "real/novel", "sim/cubes", "sim/cylinders",
+             "sim/novel"]
+    rows = [(label, key) for label, key in SUMMARY_ROWS if key in over_seeds or key in table]
+    fig, ax = plt.subplots(figsize=(12, 4.6), dpi=110)
+    width = 0.8 / max(len(rows), 1)
+    for k, (label, key) in enumerate(rows):
+        mean, lo, hi = [], [], []
+        for c in cells:
+            if key in over_seeds and c in over_seeds[key]:
+                v = over_seeds[key][c]
+                mean.append(v["mean"]), lo.append(v["min"]), hi.append(v.get("max", v["mean"]))
+            elif key in table and c in table[key]:
+                r = table[key][c]["success"]
+                mean.append(r), lo.append(r), hi.append(r)
+            else:
+                mean.append(np.nan), lo.append(np.nan), hi.append(np.nan)
+        mean, lo, hi = map(np.asarray, (mean, lo, hi))
+        n = len(next(iter(over_seeds[key].values()))["seeds"]) if key in over_seeds else 1
+        x = np.arange(len(cells)) + (k - (len(rows) - 1) / 2) * width
+        err = [np.clip(mean - lo, 0, None), np.clip(hi - mean, 0, None)]  # float rounding
+        ax.bar(x, mean, width, yerr=err, capsize=2,
+               label=label + (f" ({n} seeds)" if n > 1 else ""))
+    ax.axhline(0.8, color="k", ls="--", lw=0.8)
+    ax.set_xticks(np.arange(len(cells)), cells)
+    ax.set(ylabel="frozen greedy success", ylim=(0, 1.05),
+           title="mean over seeds; whiskers: worst and best seed")
+    ax.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.08))
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def report(args) -> None:
     parts = {p.stem: json.loads(p.read_text()) for p in sorted(PARTS.glob("*.json"))}
     if not parts:
@@ -327,6 +382,7 @@ def report(args) -> None:
             seeds_summary[f"{pol}, {key}"] = {
                 c: {"mean": float(np.mean([p["results"][pol][c]["success"] for p in have])),
                     "min": float(np.min([p["results"][pol][c]["success"] for p in have])),
+                    "max": float(np.max([p["results"][pol][c]["success"] for p in have])),
                     "seeds": [p["seed"] for p in have]} for c in cells}
         seeds_summary[f"frozen steps to 80 % (real/cubes), {key}"] = {
             str(p["seed"]): p["frozen_eval"]["steps_to_threshold"]["real"].get("real/cubes")
@@ -361,6 +417,7 @@ def report(args) -> None:
         "parts": parts,
         "machine": machine_info()})
     plot_eval_table(table, RESULTS / "frozen_eval.png")
+    plot_summary(seeds_summary, table, RESULTS / "frozen_eval_summary.png")
     print(md)
     print(json.dumps(seeds_summary, indent=1))
     for name, cells in paired.items():
