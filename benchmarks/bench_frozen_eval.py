@@ -124,6 +124,28 @@ def train_run(args) -> None:
     print(format_table(res))
 
 
+def start(args) -> None:
+    """The pre-trained start alone (no CSAR step), at the config's pre-training level."""
+    from csar_torchrl.experiments import build_agents
+    from csar_torchrl.experiments.experiment import ensure_pretrained
+    from csar_torchrl.experiments.frozen_eval import make_eval_env
+    from csar_torchrl.training import load_pretrained
+
+    cfg = _cfg(args.override)
+    init_state, info = ensure_pretrained(cfg, float(cfg.pretrain.level))
+    env = make_eval_env(cfg, "real", "cubes")
+    (pre,) = build_agents(cfg, env.action_spec, 1)
+    env.close()
+    load_pretrained(pre, init_state)
+    name = f"pre-trained start, level {float(cfg.pretrain.level):.1f}"
+    res = evaluate_cells({name: pre}, cfg, progress=print, **CELLS)
+    write_json(PARTS / f"start-{float(cfg.pretrain.level):.1f}.json", {
+        "command": "python benchmarks/bench_frozen_eval.py start"
+                   + "".join(f" --override {o}" for o in args.override),
+        "pretrained": info, "results": res, "machine": machine_info()})
+    print(format_table(res))
+
+
 def memory(args) -> None:
     """The frozen real agents of finished runs and the heuristic, greedy with failure memory."""
     from omegaconf import OmegaConf
@@ -360,7 +382,7 @@ def report(args) -> None:
     unseen_parts = {k: parts.pop(k) for k in list(parts) if k.startswith("unseen")}
     diagnoses = {k: parts.pop(k) for k in list(parts) if k.startswith("diagnose-")}
     table: dict[str, dict] = {}
-    for k in ("baselines", "bottleneck", "d4"):
+    for k in ("baselines", "bottleneck", "d4", *sorted(k for k in parts if k.startswith("start-"))):
         if k in parts:
             table.update(parts[k]["results"])
     for k in [k for k in parts if k.startswith("memory-")]:
@@ -452,6 +474,8 @@ def main() -> None:
     m.add_argument("--robots", default="real")
     m.add_argument("--tag", default="", help="suffix of the part file (several run sets)")
     sub.add_parser("bottleneck")
+    st = sub.add_parser("start")
+    st.add_argument("--override", action="append", default=[])
     d4p = sub.add_parser("d4")
     d4p.add_argument("--run", action="append", required=True)
     d4p.add_argument("--tag", default="")
@@ -465,7 +489,7 @@ def main() -> None:
     torch.set_num_threads(1)
     {"baselines": baselines, "train": train_run, "diagnose": diagnose,
      "reset": reset_count, "report": report, "memory": memory, "unseen": unseen,
-     "bottleneck": bottleneck, "d4": d4}[args.cmd](args)
+     "bottleneck": bottleneck, "d4": d4, "start": start}[args.cmd](args)
 
 
 if __name__ == "__main__":
