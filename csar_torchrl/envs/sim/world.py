@@ -128,9 +128,6 @@ class PyBulletWorld:
             body = self._create_object(spec, (10.0 + 0.5 * k, 10.0, tz + spec.height / 2))
             self.object_ids.append(body)
             self.object_specs[body] = spec
-            # object frame: the body frame is at the bounding box centre, h/2 above the bottom
-            centres = top_centres(spec)
-            self._top_centres[body] = np.column_stack([centres, np.zeros(len(centres))])
         self.physics_steps = 0
 
     def _create_table(self, client, *, visible: bool) -> int:
@@ -213,6 +210,10 @@ class PyBulletWorld:
     def top_centres(self, body: int) -> np.ndarray:
         """World ``[K, 2]`` (x, y) of the centres of the object's flat tops
         (:func:`~csar_torchrl.envs.objects.top_centres`), at its current pose."""
+        if body not in self._top_centres:  # rasterised on first use (successful sim picks only)
+            centres = top_centres(self.object_specs[body])
+            # object frame: the body frame is at the bounding box centre, h/2 above the bottom
+            self._top_centres[body] = np.column_stack([centres, np.zeros(len(centres))])
         pos, quat = self.client.getBasePositionAndOrientation(body)
         rot = np.asarray(self.client.getMatrixFromQuaternion(quat)).reshape(3, 3)
         return (self._top_centres[body] @ rot.T + np.asarray(pos))[:, :2]
