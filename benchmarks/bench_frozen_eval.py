@@ -59,6 +59,21 @@ def _cfg(overrides):
     return compose_csar_config(CSAR_CONFIG, preset="default", overrides=list(overrides))
 
 
+def _finished_runs(paths) -> tuple[list[Path], object]:
+    """Run folders and the config of the first (whose cells every policy is scored on)."""
+    from omegaconf import OmegaConf
+
+    runs = [Path(r) for r in paths]
+    return runs, OmegaConf.load(runs[0] / "config.yaml")
+
+
+def _save_part(name: str, command: str, res: dict, **extra) -> None:
+    """One part file of the report (the results, the command that made them), and the table."""
+    write_json(PARTS / name, {"command": "python benchmarks/bench_frozen_eval.py " + command,
+                              **extra, "results": res, "machine": machine_info()})
+    print(format_table(res))
+
+
 def baselines(args) -> None:
     cfg = _cfg(args.override)
     t0 = time.time()
@@ -139,47 +154,32 @@ def start(args) -> None:
     load_pretrained(pre, init_state)
     name = f"pre-trained start, level {float(cfg.pretrain.level):.1f}"
     res = evaluate_cells({name: pre}, cfg, progress=print, **CELLS)
-    write_json(PARTS / f"start-{float(cfg.pretrain.level):.1f}.json", {
-        "command": "python benchmarks/bench_frozen_eval.py start"
-                   + "".join(f" --override {o}" for o in args.override),
-        "pretrained": info, "results": res, "machine": machine_info()})
-    print(format_table(res))
+    _save_part(f"start-{float(cfg.pretrain.level):.1f}.json",
+               "start" + "".join(f" --override {o}" for o in args.override), res, pretrained=info)
 
 
 def memory(args) -> None:
     """The frozen real agents of finished runs and the heuristic, greedy with failure memory."""
-    from omegaconf import OmegaConf
-
-    runs = [Path(r) for r in args.run]
-    cfg = OmegaConf.load(runs[0] / "config.yaml")
+    runs, cfg = _finished_runs(args.run)
     policies = {f"csar real (frozen), {r.name}": load_policy(r, "real") for r in runs}
     policies.update(make_baselines(("heuristic",)))
     cells = dict(CELLS, robots=tuple(args.robots.split(",")))
     res = evaluate_cells(policies, cfg, avoid_failed_radius=args.radius, progress=print, **cells)
-    write_json(PARTS / f"memory-r{args.radius}{args.tag}.json", {
-        "command": "python benchmarks/bench_frozen_eval.py memory --radius "
-                   f"{args.radius} " + " ".join(f"--run {r}" for r in args.run),
-        "avoid_failed_radius": args.radius, "results": res, "machine": machine_info()})
-    print(format_table(res))
+    _save_part(f"memory-r{args.radius}{args.tag}.json",
+               f"memory --radius {args.radius} " + " ".join(f"--run {r}" for r in args.run), res,
+               avoid_failed_radius=args.radius)
 
 
 def d4(args) -> None:
     """Finished runs' frozen real agents with and without test-time D4 averaging."""
-    from omegaconf import OmegaConf
-
-    runs = [Path(r) for r in args.run]
-    cfg = OmegaConf.load(runs[0] / "config.yaml")
+    runs, cfg = _finished_runs(args.run)
     policies = {}
     for r in runs:
         policies[f"csar real (frozen), {r.name}"] = load_policy(r, "real")
         policies[f"csar real (frozen) + D4 average, {r.name}"] = load_policy(r, "real",
                                                                               d4_average=True)
     res = evaluate_cells(policies, cfg, progress=print, **CELLS)
-    write_json(PARTS / f"d4{args.tag}.json", {
-        "command": "python benchmarks/bench_frozen_eval.py d4 "
-                   + " ".join(f"--run {r}" for r in args.run),
-        "results": res, "machine": machine_info()})
-    print(format_table(res))
+    _save_part(f"d4{args.tag}.json", "d4 " + " ".join(f"--run {r}" for r in args.run), res)
 
 
 def bottleneck(args) -> None:
@@ -208,18 +208,12 @@ def bottleneck(args) -> None:
 
     policies = {f"heuristic through a stride-{s} Q-map": factory(s) for s in (2, 4)}
     res = evaluate_cells(policies, _cfg([]), progress=print, **CELLS)
-    write_json(PARTS / "bottleneck.json", {
-        "command": "python benchmarks/bench_frozen_eval.py bottleneck", "results": res,
-        "machine": machine_info()})
-    print(format_table(res))
+    _save_part("bottleneck.json", "bottleneck", res)
 
 
 def unseen(args) -> None:
     """Finished runs' frozen agents and the baselines on shapes no agent trained on."""
-    from omegaconf import OmegaConf
-
-    runs = [Path(r) for r in args.run]
-    cfg = OmegaConf.load(runs[0] / "config.yaml")
+    runs, cfg = _finished_runs(args.run)
     policies = {}
     for r in runs:
         for robot in args.robots_of_run.split(","):
@@ -227,12 +221,8 @@ def unseen(args) -> None:
     policies.update(make_baselines())
     res = evaluate_cells(policies, cfg, progress=print,
                          **dict(CELLS, object_sets=("unseen",)))
-    write_json(PARTS / f"unseen{args.tag}.json", {
-        "command": "python benchmarks/bench_frozen_eval.py unseen "
-                   + " ".join(f"--run {r}" for r in args.run)
-                   + f" --robots-of-run {args.robots_of_run}",
-        "results": res, "machine": machine_info()})
-    print(format_table(res))
+    _save_part(f"unseen{args.tag}.json", "unseen " + " ".join(f"--run {r}" for r in args.run)
+               + f" --robots-of-run {args.robots_of_run}", res)
 
 
 def diagnose(args) -> None:
