@@ -51,6 +51,7 @@ PARTS = RESULTS / "frozen_eval_parts"
 #: the default before the flat-top-centre sim reward and the averaged deployed network: the
 #: ablations measured then are paired against it, and the new default against it too
 PREVIOUS_DEFAULT = "previous default (box-centre sim reward, last weights)"
+POLICIES = "real,sim0,pretrained"
 CELLS = dict(robots=("sim", "real"), object_sets=("cubes", "cylinders", "novel"),
              num_scenes=20, picks_per_scene=5)
 
@@ -77,9 +78,13 @@ def _save_part(name: str, command: str, res: dict, **extra) -> None:
 def baselines(args) -> None:
     cfg = _cfg(args.override)
     t0 = time.time()
-    res = evaluate_cells(make_baselines(), cfg, progress=print, **CELLS)
-    write_json(PARTS / "baselines.json", {
-        "command": "python benchmarks/bench_frozen_eval.py baselines",
+    res = evaluate_cells(make_baselines(), cfg, progress=print,
+                         **dict(CELLS, robots=tuple(args.robots.split(","))))
+    write_json(PARTS / f"baselines{args.tag}.json", {
+        "command": "python benchmarks/bench_frozen_eval.py baselines"
+                   + "".join(f" --override {o}" for o in args.override)
+                   + (f" --robots {args.robots} --tag {args.tag}" if args.tag else ""),
+        "overrides": list(args.override),
         "results": res, "wall_time_s": time.time() - t0, "machine": machine_info()})
     print(format_table(res))
 
@@ -125,11 +130,14 @@ def train_run(args) -> None:
         policies["csar sim0 (frozen)"] = load_policy(run, "sim0")
     if "pretrained" in wanted:
         policies["pre-trained start"] = pre
-    res = evaluate_cells(policies, cfg, progress=print, **CELLS)
+    res = evaluate_cells(policies, cfg, progress=print,
+                         **dict(CELLS, robots=tuple(args.robots.split(","))))
     write_json(PARTS / f"train-{tag}.json", {
         "command": "python benchmarks/bench_frozen_eval.py train --seed "
                    f"{args.seed}" + "".join(f" --override {o}" for o in args.override)
-                   + (f" --variant {args.variant}" if args.variant else ""),
+                   + (f" --variant {args.variant}" if args.variant else "")
+                   + (f" --policies {args.policies}" if args.policies != POLICIES else "")
+                   + (f" --robots {args.robots}" if args.robots != "sim,real" else ""),
         "seed": args.seed, "overrides": list(args.override), "results": res,
         **({"variant": args.variant} if args.variant else {}),
         "online_steps_to_threshold": summary["steps_to_threshold"],
@@ -444,10 +452,13 @@ def main() -> None:
     sub = p.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("baselines")
     b.add_argument("--override", action="append", default=[])
+    b.add_argument("--robots", default="sim,real", help="the cells' env kinds")
+    b.add_argument("--tag", default="", help="suffix of the part file (e.g. another reality gap)")
     t = sub.add_parser("train")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--every", type=int, default=50)
-    t.add_argument("--policies", default="real,sim0,pretrained",
+    t.add_argument("--robots", default="sim,real", help="the final table's env kinds")
+    t.add_argument("--policies", default=POLICIES,
                    help="which frozen policies the final table evaluates (the pre-trained start "
                         "is the same for every seed of one pre-training)")
     t.add_argument("--runs", default=str(REPO / "runs" / "bench_frozen_eval"))

@@ -214,18 +214,50 @@ class Topology:
 
     @classmethod
     def star(
-        cls, m: int, center: int = 0, *, weights: str = "metropolis", epsilon: float | None = None
+        cls,
+        m: int,
+        center: int = 0,
+        *,
+        weights: str = "metropolis",
+        epsilon: float | None = None,
+        center_self_weight: float | None = None,
     ):
         """Agent ``center`` (e.g. the real robot) talks to everyone; the others only to it.
+
+        Under Metropolis weights the centre keeps ``1 / M`` of itself, which shrinks as agents
+        are added; ``center_self_weight`` fixes it instead, so that the number of agents and the
+        centre's own weight can be studied apart.
+
+        Keyword Args:
+            weights (str): the weight rule (see :meth:`from_graph`); ignored when
+                ``center_self_weight`` is given.
+            epsilon (float, optional): edge weight for ``weights="constant"``.
+            center_self_weight (float, optional): ``W[center, center]`` in ``(0, 1)``; every
+                edge then weighs ``(1 - w) / (M - 1)`` and a leaf keeps ``1 - (1 - w) / (M - 1)``.
 
         Examples:
             >>> from csar_torchrl.consensus import Topology
             >>> Topology.star(4, center=3).adjacency[3].tolist()
             [0.25, 0.25, 0.25, 0.0]
+            >>> w = Topology.star(4, center=3, center_self_weight=0.4).mixing_matrix
+            >>> round(float(w[3, 3]), 3), round(float(w[0, 3]), 3), round(float(w[0, 0]), 3)
+            (0.4, 0.2, 0.8)
         """
         _check_m(m)
         if not 0 <= center < m:
             raise ValueError(f"center={center} out of range for m={m}. Fix: 0 <= center < m.")
+        if center_self_weight is not None:
+            w = float(center_self_weight)
+            if not 0.0 < w < 1.0:  # also rejects nan
+                raise ValueError(
+                    f"center_self_weight must lie in (0, 1), got {center_self_weight!r}. Fix: "
+                    "e.g. 0.25 (the Metropolis value for 4 agents), or None for Metropolis."
+                )
+            if m < 2:
+                raise ValueError("center_self_weight needs m >= 2 agents (a star with leaves).")
+            edge = (1.0 - w) / (m - 1)
+            return cls.from_edges([(center, k, edge) for k in range(m) if k != center],
+                                  num_agents=m)
         g = torch.zeros(m, m)
         g[center, :] = 1.0
         g[:, center] = 1.0

@@ -122,6 +122,8 @@ def _csar_schema() -> dict[str, Any]:
         "agent": agent_kwargs(),
         "consensus.topology": Choice(*TOPOLOGIES),
         "consensus.weights": Choice("metropolis", "max_degree"),
+        "consensus.center_self_weight": Float(0, 1, lo_open=True, hi_open=True, null=True,
+                                              doc="the star centre's (real robot's) own weight"),
         "consensus.order": Choice("cta", "atc"),
         "consensus.include_buffers": Bool(),
         "consensus.every": Int(1, doc="mix every k iterations"),
@@ -165,6 +167,11 @@ def _csar_checks(cfg: Mapping[str, Any]) -> str | None:
     if cfg.get("strategy") in ("sim_and_real", "shared_replay") and cfg.get("num_sim") == 0:
         return (f"num_sim=0: strategy {cfg['strategy']} needs num_sim >= 1 (sim agents next to "
                 "the real one); use strategy=sim_to_real for the real robot alone")
+    consensus = cfg.get("consensus") or {}
+    if consensus.get("center_self_weight") is not None and consensus.get("topology") != "star":
+        return (f"consensus.center_self_weight={consensus['center_self_weight']} is the star "
+                f"centre's weight, and topology {consensus.get('topology')!r} has no centre; "
+                "set consensus.topology=star or consensus.center_self_weight=null")
     return None
 
 

@@ -226,7 +226,8 @@ class DistributedCSARRun(RankCollectives):
             load_pretrained(agent, init_state)
         topology = make_topology(cfg.consensus.topology, ctx.world_size,
                                  real_index=cfg.get("real_rank") or 0,
-                                 weights=cfg.consensus.weights)
+                                 weights=cfg.consensus.weights,
+                                 center_self_weight=cfg.consensus.get("center_self_weight"))
         self.topology = topology
         self._net = agent.net
         mixer = DegradableMixer(self, self._make_mixer())

@@ -225,7 +225,8 @@ def train(
         from csar_torchrl.consensus import ConsensusMixer
 
         topology = make_topology(cfg.consensus.topology, layout.num_agents,
-                                 weights=cfg.consensus.weights)
+                                 weights=cfg.consensus.weights,
+                                 center_self_weight=cfg.consensus.get("center_self_weight"))
         mixer = ConsensusMixer([a.net for a in agents], topology,
                                include_buffers=bool(cfg.consensus.include_buffers))
     loop = CSARLoop(agents, envs=envs, names=layout.names, agent_of_env=layout.agent_of_env,

@@ -104,3 +104,32 @@ def test_schedule():
         TopologySchedule([c4, Topology.ring(3)])
     with pytest.raises(ValueError, match="must return a Topology"):
         TopologySchedule(lambda step: "ring")(0)
+
+
+@pytest.mark.parametrize("m,w", [(2, 0.25), (4, 0.25), (4, 0.5), (6, 0.25), (6, 0.1)])
+def test_star_center_self_weight_fixes_the_centre_and_still_reaches_the_average(m, w):
+    c = m - 1
+    topo = Topology.star(m, center=c, center_self_weight=w)
+    mix = topo.mixing_matrix
+    assert mix[c, c].item() == pytest.approx(w)
+    edge = (1 - w) / (m - 1)
+    for k in range(m - 1):
+        assert mix[k, c].item() == pytest.approx(edge)
+        assert mix[k, k].item() == pytest.approx(1 - edge)
+    # doubly stochastic, symmetric: repeated mixing converges to the plain average
+    assert torch.allclose(mix.sum(0), torch.ones(m, dtype=mix.dtype))
+    assert torch.allclose(mix, mix.T)
+    x = torch.arange(m, dtype=mix.dtype)
+    assert torch.allclose(torch.linalg.matrix_power(mix, 400) @ x, x.mean().expand(m))
+    assert topo.convergence_factor < 1
+
+
+def test_star_center_self_weight_default_is_metropolis_and_bad_values_raise():
+    # Metropolis' own weight of the centre is 1/M: passing it gives the same matrix
+    assert torch.allclose(Topology.star(4, center=3).mixing_matrix,
+                          Topology.star(4, center=3, center_self_weight=0.25).mixing_matrix)
+    for bad in (0.0, 1.0, -0.1, 1.5, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="center_self_weight must lie in"):
+            Topology.star(4, center=3, center_self_weight=bad)
+    with pytest.raises(ValueError, match="m >= 2"):
+        Topology.star(1, center=0, center_self_weight=0.5)

@@ -104,6 +104,11 @@ def test_layouts():
     # star: the real robot (last) is connected with every sim robot, sims only with it
     a = make_topology("star", 4).adjacency
     assert (a[3, :3] > 0).all() and (a[:3, :3] == 0).all()
+    # the real robot's own weight fixed (the self-weight study): 0.5 of 1, the rest to 3 edges
+    w = make_topology("star", 4, center_self_weight=0.5).mixing_matrix
+    assert w[3, 3].item() == pytest.approx(0.5) and w[0, 3].item() == pytest.approx(1 / 6)
+    with pytest.raises(ValueError, match="has no centre"):
+        make_topology("ring", 4, center_self_weight=0.5)
 
 
 def test_metrics():

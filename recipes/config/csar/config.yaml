@@ -60,6 +60,7 @@ agent:                    # PixelDQNAgent kwargs
 consensus:
   topology: star          # star (real robot at the centre) | complete | ring | line | empty
   weights: metropolis
+  center_self_weight: null  # star: the real robot's own weight in W (null: Metropolis, 1/(N+1))
   order: cta              # cta (paper: psi <- W psi - alpha grad) | atc (W (psi - alpha grad))
   include_buffers: true   # also mix BatchNorm running statistics
   every: 1

@@ -73,6 +73,7 @@ agent:                    # PixelDQNAgent kwargs (device comes from `device`)
 consensus:
   topology: star          # star (centre: real_rank) | complete | ring | line | empty
   weights: metropolis
+  center_self_weight: null  # star: the centre's own weight in W (null: Metropolis, 1/M)
   order: cta              # cta (paper) | atc
   include_buffers: true   # also mix BatchNorm running statistics
   every: 1
