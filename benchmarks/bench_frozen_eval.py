@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -43,6 +44,18 @@ from csar_torchrl.experiments.frozen_eval import (
 )
 from csar_torchrl.experiments.studies import compose_csar_config, machine_info
 from csar_torchrl.training.evaluate import make_baselines
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from frozen_eval_studies import (  # noqa: E402  (a sibling module of this script)
+    format_by_kind,
+    format_gap_sweep,
+    format_self_weight,
+    paired_differences,
+    plot_gap_sweep,
+    plot_self_weight,
+    reality_gap_sweep,
+    self_weight_study,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 CSAR_CONFIG = REPO / "recipes" / "config" / "csar"
@@ -233,6 +246,65 @@ def unseen(args) -> None:
                + f" --robots-of-run {args.robots_of_run}", res)
 
 
+def kinds(args) -> None:
+    """Per object kind: does the policy's best pixel on each object lie where the cup seals?
+
+    On each held-out scene (fresh, before any pick) every object's top cells and the sealable
+    cells come from the simulated world (GroundTruthOracle); a policy's choice on an object is
+    its highest-valued pixel among that object's cells. This separates "the Q-map ranks the
+    objects badly" from "it aims at the wrong spot of an object" (a stepped block's step edge).
+    """
+    from csar_torchrl.experiments.frozen_eval import HELDOUT_SEED_BASE, make_eval_env
+    from csar_torchrl.modules import DepthHeuristicPolicy
+    from csar_torchrl.training.evaluate import GroundTruthOracle
+
+    runs, cfg = _finished_runs(args.run)
+    policies = {f"csar {robot} (frozen), {r.name}": load_policy(r, robot)
+                for r in runs for robot in args.robots_of_run.split(",")}
+    if args.start:  # the runs' pre-trained start (the cached pre-training of their config)
+        from csar_torchrl.experiments import build_agents
+        from csar_torchrl.experiments.experiment import ensure_pretrained
+        from csar_torchrl.training import load_pretrained
+
+        env = make_eval_env(cfg, "real", args.object_set)
+        (pre,) = build_agents(cfg, env.action_spec, 1)
+        env.close()
+        load_pretrained(pre, ensure_pretrained(cfg, float(cfg.pretrain.level))[0])
+        policies["pre-trained start"] = lambda td: pre.act(td, explore=False)
+    policies["heuristic"] = DepthHeuristicPolicy()
+    counts: dict[str, dict[str, dict[str, list[int]]]] = {}
+    for robot in args.robots.split(","):
+        for sc in range(args.scenes):
+            env = make_eval_env(cfg, robot, args.object_set, seed=HELDOUT_SEED_BASE + sc)
+            td = env.reset()
+            truth = GroundTruthOracle(env)
+            ok, tops = truth.sealable(), truth.object_tops()
+            for name, pol in policies.items():
+                with torch.no_grad():
+                    q = pol(td.clone())["action_value"].reshape(ok.shape).float().numpy()
+                for kind, mask in tops.values():
+                    best = np.unravel_index(np.argmax(np.where(mask, q, -np.inf)), ok.shape)
+                    c = counts.setdefault(name, {}).setdefault(f"{robot}/{args.object_set}",
+                                                               {}).setdefault(kind, [0, 0])
+                    c[0] += int(ok[best])
+                    c[1] += 1
+            env.close()
+    res = {name: {cell: {kind: {"sealable": k, "objects": n, "rate": k / n}
+                         for kind, (k, n) in sorted(by_kind.items())}
+                  for cell, by_kind in cells.items()} for name, cells in counts.items()}
+    for name, cells in res.items():
+        for cell, by_kind in cells.items():
+            print(f"{name:<48} {cell:<12} " + "  ".join(
+                f"{kind} {v['sealable']}/{v['objects']}" for kind, v in by_kind.items()))
+    write_json(PARTS / f"kinds{args.tag}.json", {
+        "command": "python benchmarks/bench_frozen_eval.py kinds "
+                   + " ".join(f"--run {r}" for r in args.run)
+                   + f" --robots-of-run {args.robots_of_run} --robots {args.robots}"
+                   + f" --object-set {args.object_set} --scenes {args.scenes}"
+                   + (" --start" if args.start else ""),
+        "results": res, "machine": machine_info()})
+
+
 def diagnose(args) -> None:
     from omegaconf import OmegaConf
 
@@ -283,38 +355,6 @@ def reset_count(args) -> None:
         print(f"{oset}: {fail} of {put} bin picks failed")
     write_json(PARTS / "reset.json", {"command": "python benchmarks/bench_frozen_eval.py reset",
                                       "results": out, "machine": machine_info()})
-
-
-def paired_differences(variants: dict, *, policy: str = "csar real (frozen)",
-                       baseline: str = "default", only: tuple[str, ...] | None = None,
-                       n_boot: int = 10_000) -> dict:
-    """Each variant minus ``baseline``, per cell, paired by seed (same seeds, same scenes).
-
-    The 95 % interval is a bootstrap over the paired seeds (resampling seeds; the picks within a
-    seed are correlated, so the seed is the unit).
-    """
-    rng = np.random.default_rng(0)
-    base = {p["seed"]: p["results"][policy] for p in variants.get(baseline, [])
-            if policy in p["results"]}
-    out = {}
-    for key, ps in variants.items():
-        if key == baseline or (only is not None and key not in only):
-            continue
-        other = {p["seed"]: p["results"][policy] for p in ps if policy in p["results"]}
-        seeds = sorted(set(base) & set(other))
-        if not seeds:
-            continue
-        cells = {}
-        for c in base[seeds[0]]:
-            if not all(c in other[s] for s in seeds):
-                continue
-            d = np.array([other[s][c]["success"] - base[s][c]["success"] for s in seeds])
-            boot = d[rng.integers(0, len(d), (n_boot, len(d)))].mean(1)
-            cells[c] = {"diff": float(d.mean()), "ci95": [float(np.quantile(boot, 0.025)),
-                                                          float(np.quantile(boot, 0.975))],
-                        "per_seed": d.round(3).tolist(), "seeds": seeds}
-        out[f"{key} minus {baseline} ({policy})"] = cells
-    return out
 
 
 SUMMARY_ROWS = (  # (label, key in the report's over-seeds summary or its table)
@@ -379,6 +419,8 @@ def report(args) -> None:
     reset = parts.pop("reset", None)  # counts, not a policy table
     unseen_parts = {k: parts.pop(k) for k in list(parts) if k.startswith("unseen")}
     diagnoses = {k: parts.pop(k) for k in list(parts) if k.startswith("diagnose-")}
+    by_kind = {pol: row for k in [k for k in parts if k.startswith("kinds")]
+               for pol, row in parts.pop(k)["results"].items()}
     table: dict[str, dict] = {}
     for k in ("baselines", "bottleneck", "d4", *sorted(k for k in parts if k.startswith("start-"))):
         if k in parts:
@@ -410,7 +452,10 @@ def report(args) -> None:
         seeds_summary[f"online steps to 80 %, {key}"] = {
             str(p["seed"]): p["online_steps_to_threshold"].get("real") for p in ps}
     previous = tuple(k for k in variants if k.startswith("previous default"))
-    paired = {**paired_differences(variants, only=tuple(k for k in variants if k not in previous)),
+    # other reality gaps are other cells: they are paired with their own sim-to-real, below
+    other_cells = previous + tuple(k for k in variants if k.startswith("gap_"))
+    paired = {**paired_differences(variants, only=tuple(k for k in variants
+                                                        if k not in other_cells)),
               **paired_differences(variants, baseline=PREVIOUS_DEFAULT,
                                    only=previous + ("default",))}
     # the averaged network against the last weights of the same runs
@@ -425,7 +470,18 @@ def report(args) -> None:
                                           PREVIOUS_DEFAULT: variants.get(PREVIOUS_DEFAULT, [])},
                                          baseline=PREVIOUS_DEFAULT))
     unseen_table = {pol: row for p in unseen_parts.values() for pol, row in p["results"].items()}
+    sweep, self_weight = reality_gap_sweep(variants, parts), self_weight_study(variants)
     md = format_table(table)
+    if by_kind:
+        md += ("\n\nBest pixel on each object sealable, by object kind (fresh scenes):\n\n"
+               + format_by_kind(by_kind))
+    if sweep:
+        md += "\n\nReality-gap sweep (frozen real agent):\n\n" + format_gap_sweep(sweep)
+        plot_gap_sweep(sweep, RESULTS / "csar_reality_gap.png")
+    if self_weight["grid"]:
+        md += ("\n\nSelf-weight study (N sim agents, the real robot's own weight w; "
+               "* Metropolis):\n\n" + format_self_weight(self_weight))
+        plot_self_weight(self_weight, RESULTS / "csar_self_weight.png")
     if unseen_table:
         md += "\n\nShapes no agent trained on (crosses, T-shapes):\n\n" + format_table(unseen_table)
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -434,6 +490,8 @@ def report(args) -> None:
         "commands": {k: v.get("command") for k, v in parts.items()}, "table": table,
         "over_seeds": seeds_summary, "paired_vs_default": paired, "reset_from_bin": reset,
         "failure_diagnosis": diagnoses, "unseen_shapes": unseen_table,
+        "reality_gap_sweep": sweep, "self_weight_study": self_weight,
+        "best_pixel_sealable_by_kind": by_kind,
         "parts": parts,
         "machine": machine_info()})
     plot_eval_table(table, RESULTS / "frozen_eval.png")
@@ -484,13 +542,21 @@ def main() -> None:
     u.add_argument("--run", action="append", required=True)
     u.add_argument("--robots-of-run", default="real", help="whose frozen agents, e.g. real,sim0")
     u.add_argument("--tag", default="", help="suffix of the part file (several run sets)")
+    k = sub.add_parser("kinds")
+    k.add_argument("--run", action="append", required=True)
+    k.add_argument("--robots-of-run", default="real,sim0")
+    k.add_argument("--robots", default="sim,real", help="the cells' env kinds")
+    k.add_argument("--object-set", default="novel")
+    k.add_argument("--scenes", type=int, default=12)
+    k.add_argument("--tag", default="", help="suffix of the part file")
+    k.add_argument("--start", action="store_true", help="also the runs' pre-trained start")
     sub.add_parser("reset")
     sub.add_parser("report")
     args = p.parse_args()
     torch.set_num_threads(1)
     {"baselines": baselines, "train": train_run, "diagnose": diagnose,
      "reset": reset_count, "report": report, "memory": memory, "unseen": unseen,
-     "bottleneck": bottleneck, "d4": d4, "start": start}[args.cmd](args)
+     "bottleneck": bottleneck, "d4": d4, "start": start, "kinds": kinds}[args.cmd](args)
 
 
 if __name__ == "__main__":

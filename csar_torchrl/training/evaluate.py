@@ -332,6 +332,23 @@ class GroundTruthOracle(TensorDictModuleBase):
         return self._world.sealable_cells(rim_radius=1e-5, flatness_tolerance=1.0,
                                           rim_points=3, workspace=self._workspace)
 
+    def object_tops(self) -> dict[int, tuple[str, np.ndarray]]:
+        """Each object in the workspace: ``body -> (kind, bool [H, W] cells on its top)``.
+
+        ``kind`` is the object's :class:`~csar_torchrl.envs.objects.ObjectSpec` kind (``"cube"``,
+        ``"l_shape"``, ``"stepped"``, ...); objects hidden from the camera have no cells and are
+        left out.
+        """
+        out = {}
+        for body in self._world.objects_in_workspace():
+            mask = self._world.sealable_cells(rim_radius=1e-5, flatness_tolerance=1.0,
+                                              rim_points=3, object_ids=[body],
+                                              workspace=self._workspace)
+            if mask.any():
+                spec = self._world.object_specs[body]
+                out[int(body)] = (str(spec.meta.get("kind", spec.name.split("_")[0])), mask)
+        return out
+
     def sealable(self) -> np.ndarray:
         """bool ``[H, W]``: the cells the cell's cup seals on now."""
         return self._world.sealable_cells(

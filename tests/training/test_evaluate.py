@@ -133,6 +133,12 @@ def test_oracle_and_heuristic_on_the_same_sim_scenes():
         truth = evaluate_policy(GroundTruthOracle(env), env, num_scenes=1, picks_per_scene=2,
                                 ground_truth=True)
         assert all(r.sealable and r.on_object for r in truth.records)
+        # each object's top cells: disjoint, inside the on-object cells, named by kind
+        tops = GroundTruthOracle(env).object_tops()
+        assert len(tops) >= 2 and {kind for kind, _ in tops.values()} <= {"cube"}
+        masks = np.stack([m for _, m in tops.values()])
+        assert masks.sum(0).max() == 1
+        assert np.array_equal(masks.any(0), GroundTruthOracle(env).on_object())
     finally:
         env.close()
     with pytest.raises(ValueError, match="needs a simulated cell"):

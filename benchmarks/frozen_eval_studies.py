@@ -1,0 +1,253 @@
+"""The studies of ``bench_frozen_eval.py report``: paired tests, the reality-gap sweep and the
+self-weight study, from the part files of finished runs (imported by that script)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+REAL_CELLS = ("real/cubes", "real/cylinders", "real/novel")
+ALL_CELLS = REAL_CELLS + ("sim/cubes", "sim/cylinders", "sim/novel")
+REAL = "csar real (frozen)"
+SIM0 = "csar sim0 (frozen)"
+#: the reality gaps of the sweep; 1 is the default cell (variants "default" and "sim_to_real")
+GAPS = ("0", "0.5", "1", "2")
+#: (sim agents N, the real robot's own weight w in W, variant); Metropolis on a star gives
+#: w = 1 / (N + 1): the first three rows are the Metropolis runs of the num_sim study
+SELF_WEIGHT_ROWS = (
+    (1, 0.5, "num_sim_1"), (3, 0.25, "default"), (5, 0.167, "num_sim_5"),
+    (1, 0.25, "num_sim_1_w0.25"), (5, 0.25, "num_sim_5_w0.25"),
+    (3, 0.5, "num_sim_3_w0.5"), (3, 0.167, "num_sim_3_w0.167"),
+)
+#: (question, variant, baseline variant): each pair differs in one factor only
+SELF_WEIGHT_CONTRASTS = (
+    ("N 1 vs 3, w fixed at 0.25", "num_sim_1_w0.25", "default"),
+    ("N 5 vs 3, w fixed at 0.25", "num_sim_5_w0.25", "default"),
+    ("N 1 vs 3, w fixed at 0.5", "num_sim_1", "num_sim_3_w0.5"),
+    ("N 5 vs 3, w fixed at 0.167", "num_sim_5", "num_sim_3_w0.167"),
+    ("w 0.5 vs 0.25, N fixed at 3", "num_sim_3_w0.5", "default"),
+    ("w 0.167 vs 0.25, N fixed at 3", "num_sim_3_w0.167", "default"),
+    ("w 0.5 vs 0.25, N fixed at 1", "num_sim_1", "num_sim_1_w0.25"),
+    ("w 0.167 vs 0.25, N fixed at 5", "num_sim_5", "num_sim_5_w0.25"),
+)
+
+
+def gap_variant(gap: str, sim_to_real: bool = False) -> str:
+    """The variant name of a reality-gap run (gap 1 is the default cell)."""
+    if gap == "1":
+        return "sim_to_real" if sim_to_real else "default"
+    return f"gap_{gap}" + ("_sim_to_real" if sim_to_real else "")
+
+
+def paired_differences(variants: dict, *, policy: str = REAL, baseline: str = "default",
+                       only: tuple[str, ...] | None = None, n_boot: int = 10_000) -> dict:
+    """Each variant minus ``baseline``, per cell, paired by seed (same seeds, same scenes).
+
+    The 95 % interval is a bootstrap over the paired seeds (resampling seeds; the picks within a
+    seed are correlated, so the seed is the unit).
+    """
+    rng = np.random.default_rng(0)
+    base = {p["seed"]: p["results"][policy] for p in variants.get(baseline, [])
+            if policy in p["results"]}
+    out = {}
+    for key, ps in variants.items():
+        if key == baseline or (only is not None and key not in only):
+            continue
+        other = {p["seed"]: p["results"][policy] for p in ps if policy in p["results"]}
+        seeds = sorted(set(base) & set(other))
+        if not seeds:
+            continue
+        cells = {}
+        for c in base[seeds[0]]:
+            if not all(c in other[s] and c in base[s] for s in seeds):
+                continue
+            d = np.array([other[s][c]["success"] - base[s][c]["success"] for s in seeds])
+            boot = d[rng.integers(0, len(d), (n_boot, len(d)))].mean(1)
+            cells[c] = {"diff": float(d.mean()), "ci95": [float(np.quantile(boot, 0.025)),
+                                                          float(np.quantile(boot, 0.975))],
+                        "per_seed": d.round(3).tolist(), "seeds": seeds}
+        out[f"{key} minus {baseline} ({policy})"] = cells
+    return out
+
+
+def _over_seeds(ps: list, policy: str, cell: str) -> dict | None:
+    vals = [(p["seed"], p["results"][policy][cell]["success"]) for p in ps
+            if cell in p["results"].get(policy, {})]
+    if not vals:
+        return None
+    s = np.array([v for _, v in vals])
+    return {"mean": float(s.mean()), "min": float(s.min()), "max": float(s.max()),
+            "seeds": [k for k, _ in vals]}
+
+
+def _pair(variants: dict, variant: str, baseline: str, policy: str = REAL) -> dict:
+    sub = {variant: variants.get(variant, []), baseline: variants.get(baseline, [])}
+    return next(iter(paired_differences(sub, policy=policy, baseline=baseline).values()), {})
+
+
+def reality_gap_sweep(variants: dict, parts: dict) -> dict:
+    """Per gap: baselines, the pre-trained start, CSAR and sim-to-real (frozen real agent, mean
+    and worst seed) and CSAR minus sim-to-real paired by seed, on the real cells."""
+    out = {}
+    for gap in GAPS:
+        csar, s2r = gap_variant(gap), gap_variant(gap, sim_to_real=True)
+        if not variants.get(csar) or not variants.get(s2r):
+            continue
+        base = parts.get("baselines" if gap == "1" else f"baselines-gap_{gap}", {}).get("results")
+        start = next((p["results"]["pre-trained start"] for p in variants[csar]
+                      if "pre-trained start" in p["results"]), {})
+        diff = _pair(variants, csar, s2r)
+        cells = {}
+        for c in REAL_CELLS:
+            row = {"csar": _over_seeds(variants[csar], REAL, c),
+                   "sim_to_real": _over_seeds(variants[s2r], REAL, c),
+                   "csar minus sim_to_real": diff.get(c)}
+            if c in start:
+                row["pre-trained start"] = start[c]["success"]
+            for b in ("heuristic", "oracle"):
+                if base and c in base.get(b, {}):
+                    row[b] = base[b][c]["success"]
+            cells[c] = row
+        out[gap] = {
+            "cells": cells,
+            "online_steps_to_80": {k: [p["online_steps_to_threshold"].get("real")
+                                       for p in variants[k]] for k in (csar, s2r)},
+            "frozen_steps_to_80_real_cubes": {
+                k: [p["frozen_eval"]["steps_to_threshold"]["real"].get("real/cubes")
+                    for p in variants[k]] for k in (csar, s2r)},
+        }
+    return out
+
+
+def self_weight_study(variants: dict) -> dict:
+    """The (N, w) grid (frozen real and sim0 agents, mean and worst seed) and the one-factor
+    contrasts, paired by seed."""
+    grid = []
+    for n, w, key in SELF_WEIGHT_ROWS:
+        if not variants.get(key):
+            continue
+        grid.append({"num_sim": n, "real_self_weight": w, "variant": key,
+                     "metropolis": abs(w - 1 / (n + 1)) < 1e-3,
+                     "real": {c: _over_seeds(variants[key], REAL, c) for c in ALL_CELLS},
+                     "sim0": {c: _over_seeds(variants[key], SIM0, c) for c in ALL_CELLS}})
+    contrasts = {}
+    for question, key, base in SELF_WEIGHT_CONTRASTS:
+        if variants.get(key) and variants.get(base):
+            contrasts[question] = {"variant": key, "baseline": base,
+                                   "real": _pair(variants, key, base, REAL),
+                                   "sim0": _pair(variants, key, base, SIM0)}
+    return {"grid": grid, "contrasts": contrasts}
+
+
+def format_by_kind(by_kind: dict) -> str:
+    """policy x cell rows, one column per object kind: sealable / objects."""
+    kinds = sorted({k for cells in by_kind.values() for row in cells.values() for k in row})
+    lines = ["| policy | cell | " + " | ".join(kinds) + " |", "|---" * (2 + len(kinds)) + "|"]
+    for pol, cells in by_kind.items():
+        for cell, row in cells.items():
+            lines.append(f"| {pol} | {cell} | " + " | ".join(
+                f"{row[k]['rate']:.2f} ({row[k]['sealable']}/{row[k]['objects']})" if k in row
+                else "—" for k in kinds) + " |")
+    return "\n".join(lines)
+
+
+def format_gap_sweep(sweep: dict) -> str:
+    lines = ["| gap | cell | heuristic | pre-trained start | sim-to-real | CSAR | "
+             "CSAR − sim-to-real [95 % CI] |", "|---|---|---|---|---|---|---|"]
+
+    def mw(v):
+        return "—" if not v else f"{v['mean']:.2f} ({v['min']:.2f})"
+
+    for gap, g in sweep.items():
+        for c, r in g["cells"].items():
+            d = r.get("csar minus sim_to_real")
+            ds = "—" if not d else (f"{d['diff']:+.2f} [{d['ci95'][0]:+.2f}, {d['ci95'][1]:+.2f}]"
+                                    f", {len(d['seeds'])} seeds")
+            lines.append(f"| {gap} | {c} | {r.get('heuristic', float('nan')):.2f} | "
+                         f"{r.get('pre-trained start', float('nan')):.2f} | "
+                         f"{mw(r['sim_to_real'])} | {mw(r['csar'])} | {ds} |")
+    return "\n".join(lines)
+
+
+def format_self_weight(study: dict) -> str:
+    cells = ("real/cubes", "real/cylinders", "real/novel", "sim/cylinders", "sim/novel")
+    lines = ["| N | w | real agent: " + " | ".join(cells[:3]) + " | sim0: "
+             + " | ".join(cells[3:]) + " |", "|---" * (2 + len(cells)) + "|"]
+    for row in study["grid"]:
+        vals = [row["real"][c] for c in cells[:3]] + [row["sim0"][c] for c in cells[3:]]
+        lines.append(f"| {row['num_sim']} | {row['real_self_weight']:.3g}"
+                     + ("*" if row["metropolis"] else "") + " | "
+                     + " | ".join("—" if v is None else f"{v['mean']:.2f} ({v['min']:.2f})"
+                                  for v in vals) + " |")
+    lines += ["", "| contrast | " + " | ".join(cells) + " |", "|---" * (1 + len(cells)) + "|"]
+    for q, con in study["contrasts"].items():
+        vals = [con["real"].get(c) for c in cells[:3]] + [con["sim0"].get(c) for c in cells[3:]]
+        lines.append(f"| {q} | " + " | ".join(
+            "—" if v is None else f"{v['diff']:+.2f} [{v['ci95'][0]:+.2f}, {v['ci95'][1]:+.2f}]"
+            for v in vals) + " |")
+    return "\n".join(lines)
+
+
+def plot_gap_sweep(sweep: dict, path: Path) -> Path:
+    """Frozen real success against the reality gap, one panel per real cell."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    gaps = [g for g in sweep]
+    x = np.array([float(g) for g in gaps])
+    fig, axes = plt.subplots(1, len(REAL_CELLS), figsize=(12, 3.6), dpi=110, sharey=True)
+    for ax, c in zip(axes, REAL_CELLS, strict=True):
+        for key, label, style in (("csar", "CSAR (sim and real)", "-o"),
+                                  ("sim_to_real", "sim-to-real (real alone)", "-s")):
+            m = np.array([sweep[g]["cells"][c][key]["mean"] for g in gaps])
+            lo = np.array([sweep[g]["cells"][c][key]["min"] for g in gaps])
+            hi = np.array([sweep[g]["cells"][c][key]["max"] for g in gaps])
+            (line,) = ax.plot(x, m, style, label=label)
+            ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.15)
+        for key, label, style in (("heuristic", "depth heuristic", "k--"),
+                                  ("pre-trained start", "pre-trained start", ":")):
+            y = [sweep[g]["cells"][c].get(key, np.nan) for g in gaps]
+            ax.plot(x, y, style, label=label)
+        ax.axhline(0.8, color="grey", lw=0.6)
+        ax.set(title=c, xlabel="reality gap (RealityGap.scale)", ylim=(0, 1.05), xticks=x)
+    axes[0].set_ylabel("frozen greedy success")
+    axes[-1].legend(fontsize=7, loc="lower left")
+    fig.suptitle("mean over seeds; bands: worst to best seed", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_self_weight(study: dict, path: Path) -> Path:
+    """Success against N for each fixed real self-weight w, and along Metropolis' 1/(N+1)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = (("real", "real/cylinders"), ("real", "real/novel"), ("sim0", "sim/cylinders"),
+              ("sim0", "sim/novel"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(13, 3.4), dpi=110, sharey=True)
+    grid = study["grid"]
+    series = {"Metropolis w = 1/(N+1)": [r for r in grid if r["metropolis"]]}
+    for w in sorted({r["real_self_weight"] for r in grid}):
+        series[f"w = {w:.3g}"] = [r for r in grid if r["real_self_weight"] == w]
+    for ax, (agent, c) in zip(axes, panels, strict=True):
+        for label, rows in series.items():
+            rows = sorted((r for r in rows if r[agent][c]), key=lambda r: r["num_sim"])
+            if len(rows) < 2 and not label.startswith("Metropolis"):
+                continue
+            ax.plot([r["num_sim"] for r in rows], [r[agent][c]["mean"] for r in rows],
+                    "-o" if label.startswith("Metropolis") else "--.", label=label)
+        ax.set(title=f"{agent} agent, {c}", xlabel="sim agents N", xticks=[1, 3, 5],
+               ylim=(0, 1.05))
+    axes[0].set_ylabel("frozen greedy success (mean over seeds)")
+    axes[-1].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
