@@ -40,6 +40,7 @@ lint: $(STAMP)
 # The API reference is built from the docstrings; any Sphinx warning fails the build.
 docs: $(STAMP)
 	$(PY) -m pip install --quiet -e ".[docs]"
+	rm -rf docs/_autosummary  # generated: stubs of moved or renamed modules would fail -W
 	$(PY) -m sphinx -W --keep-going -b html docs docs/_build/html
 	@echo "docs: docs/_build/html/index.html"
 

@@ -173,9 +173,11 @@ def start(args) -> None:
     (pre,) = build_agents(cfg, env.action_spec, 1)
     env.close()
     load_pretrained(pre, init_state)
-    name = f"pre-trained start, level {float(cfg.pretrain.level):.1f}"
+    others = [o for o in args.override if not o.startswith("pretrain.level=")]
+    name = f"pre-trained start, level {float(cfg.pretrain.level):.1f}" + "".join(
+        f", {o}" for o in others)
     res = evaluate_cells({name: pre}, cfg, progress=print, **CELLS)
-    _save_part(f"start-{float(cfg.pretrain.level):.1f}.json",
+    _save_part(f"start-{float(cfg.pretrain.level):.1f}{args.tag}.json",
                "start" + "".join(f" --override {o}" for o in args.override), res, pretrained=info)
 
 
@@ -366,6 +368,7 @@ SUMMARY_ROWS = (  # (label, key in the report's over-seeds summary or its table)
     ("CSAR real, previous default", f"csar real (frozen), {PREVIOUS_DEFAULT}"),
     ("CSAR real, 1 sim agent", "csar real (frozen), num_sim_1"),
     ("CSAR real, 5 sim agents", "csar real (frozen), num_sim_5"),
+    ("CSAR real, pre-training 0.3", "csar real (frozen), pretrain_0.3"),
     ("CSAR real, pre-training 0.7", "csar real (frozen), pretrain_0.7"),
     ("sim-to-real (real alone)", "csar real (frozen), sim_to_real"),
 )
@@ -535,6 +538,7 @@ def main() -> None:
     sub.add_parser("bottleneck")
     st = sub.add_parser("start")
     st.add_argument("--override", action="append", default=[])
+    st.add_argument("--tag", default="", help="suffix of the part file (other overrides)")
     d4p = sub.add_parser("d4")
     d4p.add_argument("--run", action="append", required=True)
     d4p.add_argument("--tag", default="")
