@@ -96,7 +96,7 @@ def baselines(args) -> None:
     write_json(PARTS / f"baselines{args.tag}.json", {
         "command": "python benchmarks/bench_frozen_eval.py baselines"
                    + "".join(f" --override {o}" for o in args.override)
-                   + (f" --robots {args.robots} --tag {args.tag}" if args.tag else ""),
+                   + (f" --robots {args.robots} --tag={args.tag}" if args.tag else ""),
         "overrides": list(args.override),
         "results": res, "wall_time_s": time.time() - t0, "machine": machine_info()})
     print(format_table(res))
@@ -272,7 +272,8 @@ def kinds(args) -> None:
         (pre,) = build_agents(cfg, env.action_spec, 1)
         env.close()
         load_pretrained(pre, ensure_pretrained(cfg, float(cfg.pretrain.level))[0])
-        policies["pre-trained start"] = lambda td: pre.act(td, explore=False)
+        policies[f"pre-trained start, level {float(cfg.pretrain.level):.1f}"] = (
+            lambda td: pre.act(td, explore=False))
     policies["heuristic"] = DepthHeuristicPolicy()
     counts: dict[str, dict[str, dict[str, list[int]]]] = {}
     for robot in args.robots.split(","):
@@ -303,7 +304,8 @@ def kinds(args) -> None:
                    + " ".join(f"--run {r}" for r in args.run)
                    + f" --robots-of-run {args.robots_of_run} --robots {args.robots}"
                    + f" --object-set {args.object_set} --scenes {args.scenes}"
-                   + (" --start" if args.start else ""),
+                   + (" --start" if args.start else "")
+                   + (f" --tag={args.tag}" if args.tag else ""),
         "results": res, "machine": machine_info()})
 
 
