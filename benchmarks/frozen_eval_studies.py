@@ -172,15 +172,17 @@ def format_gap_sweep(sweep: dict) -> str:
 
 def format_self_weight(study: dict) -> str:
     cells = ("real/cubes", "real/cylinders", "real/novel", "sim/cylinders", "sim/novel")
-    lines = ["| N | w | real agent: " + " | ".join(cells[:3]) + " | sim0: "
-             + " | ".join(cells[3:]) + " |", "|---" * (2 + len(cells)) + "|"]
+    lines = ["| N | w (real's own) | a sim's own | real agent: " + " | ".join(cells[:3])
+             + " | sim0: " + " | ".join(cells[3:]) + " |", "|---" * (3 + len(cells)) + "|"]
     for row in study["grid"]:
         vals = [row["real"][c] for c in cells[:3]] + [row["sim0"][c] for c in cells[3:]]
+        sim_own = 1 - (1 - row["real_self_weight"]) / row["num_sim"]
         lines.append(f"| {row['num_sim']} | {row['real_self_weight']:.3g}"
-                     + ("*" if row["metropolis"] else "") + " | "
+                     + ("*" if row["metropolis"] else "") + f" | {sim_own:.2f} | "
                      + " | ".join("—" if v is None else f"{v['mean']:.2f} ({v['min']:.2f})"
                                   for v in vals) + " |")
-    lines += ["", "| contrast | " + " | ".join(cells) + " |", "|---" * (1 + len(cells)) + "|"]
+    lines += ["", "| contrast (paired by seed) | real agent: " + " | ".join(cells[:3])
+              + " | sim0: " + " | ".join(cells[3:]) + " |", "|---" * (1 + len(cells)) + "|"]
     for q, con in study["contrasts"].items():
         vals = [con["real"].get(c) for c in cells[:3]] + [con["sim0"].get(c) for c in cells[3:]]
         lines.append(f"| {q} | " + " | ".join(
