@@ -13,7 +13,15 @@
     python benchmarks/bench_frozen_eval.py bottleneck
     # finished runs' frozen agents and the baselines on shapes no agent trained on
     python benchmarks/bench_frozen_eval.py unseen --run runs/bench_frozen_eval/seed0-default ...
-    # merge what exists into benchmarks/results/frozen_eval.{json,md,png}
+    # per object kind: is each policy's best pixel on each object sealable (ground truth)?
+    python benchmarks/bench_frozen_eval.py kinds --run runs/bench_frozen_eval/seed0-default --start
+    # another reality gap: its runs (real cells only) and its baselines
+    python benchmarks/bench_frozen_eval.py train --seed 0 --robots real --policies real \
+        --override env.real.reality_gap=2 --variant gap_2
+    python benchmarks/bench_frozen_eval.py baselines --override env.real.reality_gap=2 \
+        --robots real --tag=-gap_2
+    # merge what exists into benchmarks/results/frozen_eval.{json,md,png}, the reality-gap sweep
+    # (csar_reality_gap.png) and the self-weight study (csar_self_weight.png)
     python benchmarks/bench_frozen_eval.py report
 
 Cells: ``sim`` (SimUR5Env, the sim's object sets) and ``real`` (RealUR5Env over the realistic
