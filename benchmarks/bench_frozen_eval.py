@@ -58,6 +58,7 @@ from frozen_eval_studies import (  # noqa: E402  (a sibling module of this scrip
     format_by_kind,
     format_gap_sweep,
     format_self_weight,
+    over_seeds,
     paired_differences,
     plot_gap_sweep,
     plot_self_weight,
@@ -87,6 +88,19 @@ def _finished_runs(paths) -> tuple[list[Path], object]:
 
     runs = [Path(r) for r in paths]
     return runs, OmegaConf.load(runs[0] / "config.yaml")
+
+
+def _start_agent(cfg, init_state):
+    """An agent of the config's net holding the pre-trained start ``init_state``."""
+    from csar_torchrl.experiments import build_agents
+    from csar_torchrl.experiments.frozen_eval import make_eval_env
+    from csar_torchrl.training import load_pretrained
+
+    env = make_eval_env(cfg, "real", "cubes")
+    (pre,) = build_agents(cfg, env.action_spec, 1)
+    env.close()
+    load_pretrained(pre, init_state)
+    return pre
 
 
 def _save_part(name: str, command: str, res: dict, **extra) -> None:
@@ -133,14 +147,7 @@ def train_run(args) -> None:
                     total_steps=int(cfg.total_steps), seed=args.seed, init_state=init_state,
                     extra_summary={"pretrained": info}, eval_hook=hook)
     # the final frozen agents and the pre-trained start, on every cell
-    from csar_torchrl.experiments import build_agents
-    from csar_torchrl.experiments.frozen_eval import make_eval_env
-    from csar_torchrl.training import load_pretrained
-
-    env = make_eval_env(cfg, "real", "cubes")
-    (pre,) = build_agents(cfg, env.action_spec, 1)
-    env.close()
-    load_pretrained(pre, init_state)
+    pre = _start_agent(cfg, init_state)
     wanted = args.policies.split(",")
     policies = {}
     if "real" in wanted:
@@ -170,17 +177,11 @@ def train_run(args) -> None:
 
 def start(args) -> None:
     """The pre-trained start alone (no CSAR step), at the config's pre-training level."""
-    from csar_torchrl.experiments import build_agents
     from csar_torchrl.experiments.experiment import ensure_pretrained
-    from csar_torchrl.experiments.frozen_eval import make_eval_env
-    from csar_torchrl.training import load_pretrained
 
     cfg = _cfg(args.override)
     init_state, info = ensure_pretrained(cfg, float(cfg.pretrain.level))
-    env = make_eval_env(cfg, "real", "cubes")
-    (pre,) = build_agents(cfg, env.action_spec, 1)
-    env.close()
-    load_pretrained(pre, init_state)
+    pre = _start_agent(cfg, init_state)
     others = [o for o in args.override if not o.startswith("pretrain.level=")]
     name = f"pre-trained start, level {float(cfg.pretrain.level):.1f}" + "".join(
         f", {o}" for o in others)
@@ -272,14 +273,9 @@ def kinds(args) -> None:
     policies = {f"csar {robot} (frozen), {r.name}": load_policy(r, robot)
                 for r in runs for robot in args.robots_of_run.split(",")}
     if args.start:  # the runs' pre-trained start (the cached pre-training of their config)
-        from csar_torchrl.experiments import build_agents
         from csar_torchrl.experiments.experiment import ensure_pretrained
-        from csar_torchrl.training import load_pretrained
 
-        env = make_eval_env(cfg, "real", args.object_set)
-        (pre,) = build_agents(cfg, env.action_spec, 1)
-        env.close()
-        load_pretrained(pre, ensure_pretrained(cfg, float(cfg.pretrain.level))[0])
+        pre = _start_agent(cfg, ensure_pretrained(cfg, float(cfg.pretrain.level))[0])
         policies[f"pre-trained start, level {float(cfg.pretrain.level):.1f}"] = (
             lambda td: pre.act(td, explore=False))
     policies["heuristic"] = DepthHeuristicPolicy()
@@ -452,13 +448,8 @@ def report(args) -> None:
     seeds_summary = {}
     for key, ps in variants.items():
         for pol in dict.fromkeys(pol for p in ps for pol in p["results"]):
-            have = [p for p in ps if pol in p["results"]]
-            cells = have[0]["results"][pol]
-            seeds_summary[f"{pol}, {key}"] = {
-                c: {"mean": float(np.mean([p["results"][pol][c]["success"] for p in have])),
-                    "min": float(np.min([p["results"][pol][c]["success"] for p in have])),
-                    "max": float(np.max([p["results"][pol][c]["success"] for p in have])),
-                    "seeds": [p["seed"] for p in have]} for c in cells}
+            cells = next(p["results"][pol] for p in ps if pol in p["results"])
+            seeds_summary[f"{pol}, {key}"] = {c: over_seeds(ps, pol, c) for c in cells}
         seeds_summary[f"frozen steps to 80 % (real/cubes), {key}"] = {
             str(p["seed"]): p["frozen_eval"]["steps_to_threshold"]["real"].get("real/cubes")
             for p in ps}

@@ -71,7 +71,8 @@ def paired_differences(variants: dict, *, policy: str = REAL, baseline: str = "d
     return out
 
 
-def _over_seeds(ps: list, policy: str, cell: str) -> dict | None:
+def over_seeds(ps: list, policy: str, cell: str) -> dict | None:
+    """Mean, worst and best seed of ``policy``'s success on ``cell`` over the runs ``ps``."""
     vals = [(p["seed"], p["results"][policy][cell]["success"]) for p in ps
             if cell in p["results"].get(policy, {})]
     if not vals:
@@ -100,8 +101,8 @@ def reality_gap_sweep(variants: dict, parts: dict) -> dict:
         diff = _pair(variants, csar, s2r)
         cells = {}
         for c in REAL_CELLS:
-            row = {"csar": _over_seeds(variants[csar], REAL, c),
-                   "sim_to_real": _over_seeds(variants[s2r], REAL, c),
+            row = {"csar": over_seeds(variants[csar], REAL, c),
+                   "sim_to_real": over_seeds(variants[s2r], REAL, c),
                    "csar minus sim_to_real": diff.get(c)}
             if c in start:
                 row["pre-trained start"] = start[c]["success"]
@@ -129,8 +130,8 @@ def self_weight_study(variants: dict) -> dict:
             continue
         grid.append({"num_sim": n, "real_self_weight": w, "variant": key,
                      "metropolis": abs(w - 1 / (n + 1)) < 1e-3,
-                     "real": {c: _over_seeds(variants[key], REAL, c) for c in ALL_CELLS},
-                     "sim0": {c: _over_seeds(variants[key], SIM0, c) for c in ALL_CELLS}})
+                     "real": {c: over_seeds(variants[key], REAL, c) for c in ALL_CELLS},
+                     "sim0": {c: over_seeds(variants[key], SIM0, c) for c in ALL_CELLS}})
     contrasts = {}
     for question, key, base in SELF_WEIGHT_CONTRASTS:
         if variants.get(key) and variants.get(base):
