@@ -269,7 +269,12 @@ def kinds(args) -> None:
     from csar_torchrl.modules import DepthHeuristicPolicy
     from csar_torchrl.training.evaluate import GroundTruthOracle
 
-    runs, cfg = _finished_runs(args.run)
+    if args.run:
+        runs, cfg = _finished_runs(args.run)
+    elif args.start:  # the pre-trained start of the default config with --override alone
+        runs, cfg = [], _cfg(args.override)
+    else:
+        raise SystemExit("kinds needs --run RUN (finished runs), or --start [--override K=V]")
     policies = {f"csar {robot} (frozen), {r.name}": load_policy(r, robot)
                 for r in runs for robot in args.robots_of_run.split(",")}
     if args.start:  # the runs' pre-trained start (the cached pre-training of their config)
@@ -305,7 +310,8 @@ def kinds(args) -> None:
                 f"{kind} {v['sealable']}/{v['objects']}" for kind, v in by_kind.items()))
     write_json(PARTS / f"kinds{args.tag}.json", {
         "command": "python benchmarks/bench_frozen_eval.py kinds "
-                   + " ".join(f"--run {r}" for r in args.run)
+                   + " ".join(f"--run {r}" for r in args.run or [])
+                   + "".join(f" --override {o}" for o in args.override)
                    + f" --robots-of-run {args.robots_of_run} --robots {args.robots}"
                    + f" --object-set {args.object_set} --scenes {args.scenes}"
                    + (" --start" if args.start else "")
@@ -548,7 +554,9 @@ def main() -> None:
     u.add_argument("--robots-of-run", default="real", help="whose frozen agents, e.g. real,sim0")
     u.add_argument("--tag", default="", help="suffix of the part file (several run sets)")
     k = sub.add_parser("kinds")
-    k.add_argument("--run", action="append", required=True)
+    k.add_argument("--run", action="append", default=[])
+    k.add_argument("--override", action="append", default=[],
+                   help="config overrides (with --start and no --run: that start alone)")
     k.add_argument("--robots-of-run", default="real,sim0")
     k.add_argument("--robots", default="sim,real", help="the cells' env kinds")
     k.add_argument("--object-set", default="novel")

@@ -55,6 +55,9 @@ _AGENT_RULES = {
     "eps_init": Float(0, 1, doc="initial exploration rate"),
     "eps_end": Float(0, 1, doc="final exploration rate"),
     "annealing_num_steps": Int(1),
+    "explore_local_fraction": Float(0, 1, doc="share of the epsilon picks next to the greedy "
+                                               "pixel (0: uniform only)"),
+    "explore_local_sigma": Float(0, lo_open=True, doc="offset std of a local pick, in pixels"),
     "target_update": Choice("hard", "soft"),
     "target_update_interval": Int(1),
     "tau": Float(0, 1, lo_open=True),

@@ -301,6 +301,9 @@ def train(
 def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
     agent = {**_plain(cfg.agent), **_plain(cfg.pretrain.agent)}
     agent.pop("average_decay", None)  # a deploy-time copy: pre-training is the same without it
+    if not agent.get("explore_local_fraction", 0.0):  # off: the caches from before the option
+        agent.pop("explore_local_fraction", None)
+        agent.pop("explore_local_sigma", None)
     # the resolved compute precision is part of the pre-training; fp32 (what "auto" resolves to
     # on hardware without native bf16) keeps the cache keys written before agent.precision
     if resolve_precision(agent.pop("precision", "fp32"), cfg.get("device", "cpu")) == "bf16":

@@ -6,6 +6,7 @@ from csar_torchrl.modules.actor import (
     make_policies,
     make_q_actor,
 )
+from csar_torchrl.modules.exploration import PixelEGreedyModule
 from csar_torchrl.modules.heuristic import DepthHeuristicPolicy, flat_top_centre, flat_top_scores
 from csar_torchrl.modules.precision import (
     PRECISIONS,
@@ -26,6 +27,7 @@ __all__ = [
     "QMapFlatten",
     "make_q_actor",
     "make_exploration_module",
+    "PixelEGreedyModule",
     "make_policies",
     "PRECISIONS",
     "InferenceCopy",

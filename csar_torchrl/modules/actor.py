@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.data import Categorical
 from torchrl.modules import EGreedyModule, QValueActor
+
+from csar_torchrl.modules.exploration import PixelEGreedyModule
 
 __all__ = ["QMapFlatten", "make_q_actor", "make_exploration_module", "make_policies"]
 
@@ -80,11 +84,16 @@ def make_exploration_module(
     eps_end: float = 0.1,
     annealing_num_steps: int = 270,
     use_action_mask: bool = False,
+    local_fraction: float = 0.0,
+    local_sigma: float = 1.5,
 ) -> EGreedyModule:
-    """TorchRL ``EGreedyModule``: epsilon anneals linearly from ``eps_init`` to ``eps_end``.
+    """Epsilon-greedy exploration: epsilon anneals linearly from ``eps_init`` to ``eps_end``.
 
     Each ``module.step()`` moves epsilon by ``(eps_init - eps_end) / annealing_num_steps``.
-    Random actions respect ``"action_mask"`` when ``use_action_mask``.
+    Random actions respect ``"action_mask"`` when ``use_action_mask``. With ``local_fraction``
+    > 0 that share of the random actions goes next to the greedy pixel (Gaussian offset of
+    ``local_sigma`` pixels, :class:`~csar_torchrl.modules.exploration.PixelEGreedyModule`;
+    the Q-map must be square); 0 is TorchRL's ``EGreedyModule``.
     """
     if not 0.0 <= eps_end <= eps_init <= 1.0:
         raise ValueError(
@@ -92,13 +101,24 @@ def make_exploration_module(
         )
     if annealing_num_steps < 1:
         raise ValueError(f"annealing_num_steps must be >= 1, got {annealing_num_steps}.")
-    return EGreedyModule(
-        spec=_check_spec(action_spec),
-        eps_init=eps_init,
-        eps_end=eps_end,
-        annealing_num_steps=annealing_num_steps,
-        action_mask_key=ACTION_MASK_KEY if use_action_mask else None,
-    )
+    mask_key = ACTION_MASK_KEY if use_action_mask else None
+    if local_fraction == 0:
+        return EGreedyModule(
+            spec=_check_spec(action_spec),
+            eps_init=eps_init,
+            eps_end=eps_end,
+            annealing_num_steps=annealing_num_steps,
+            action_mask_key=mask_key,
+        )
+    n = int(action_spec.space.n)
+    side = math.isqrt(n)
+    if side * side != n:
+        raise ValueError(f"local exploration needs a square Q-map; the action spec has {n} "
+                         "pixels. Fix: local_fraction=0, or a square heightmap.")
+    return PixelEGreedyModule(
+        _check_spec(action_spec), grid_shape=(side, side), eps_init=eps_init,
+        eps_end=eps_end, annealing_num_steps=annealing_num_steps,
+        local_fraction=local_fraction, local_sigma=local_sigma, action_mask_key=mask_key)
 
 
 def make_policies(
@@ -109,6 +129,8 @@ def make_policies(
     eps_end: float = 0.1,
     annealing_num_steps: int = 270,
     use_action_mask: bool = False,
+    local_fraction: float = 0.0,
+    local_sigma: float = 1.5,
 ) -> tuple[QValueActor, TensorDictSequential, EGreedyModule]:
     """Builds ``(greedy_actor, exploring_policy, egreedy_module)`` sharing one network.
 
@@ -127,5 +149,7 @@ def make_policies(
         eps_end=eps_end,
         annealing_num_steps=annealing_num_steps,
         use_action_mask=use_action_mask,
+        local_fraction=local_fraction,
+        local_sigma=local_sigma,
     )
     return actor, TensorDictSequential(actor, egreedy), egreedy

@@ -66,6 +66,11 @@ class PixelDQNAgent:
         weight_decay (float): L2 weight decay.
         eps_init, eps_end (float): epsilon-greedy start and end (paper 0.5 -> 0.1).
         annealing_num_steps (int): optimizer steps over which epsilon anneals.
+        explore_local_fraction (float): share of the exploring (epsilon) picks made next to
+            the greedy pixel instead of uniformly (0, the default: TorchRL's
+            ``EGreedyModule``; :class:`~csar_torchrl.modules.PixelEGreedyModule`).
+        explore_local_sigma (float): standard deviation of a local pick's offset from the
+            greedy pixel, in heightmap pixels.
         target_update (str): ``"hard"`` (copy every ``target_update_interval`` steps) or
             ``"soft"`` (Polyak with ``tau`` every step).
         target_update_interval (int): hard-update period in optimizer steps.
@@ -141,6 +146,8 @@ class PixelDQNAgent:
         eps_init: float = 0.5,
         eps_end: float = 0.1,
         annealing_num_steps: int = 270,
+        explore_local_fraction: float = 0.0,
+        explore_local_sigma: float = 1.5,
         target_update: str = "hard",
         target_update_interval: int = 10,
         tau: float = 0.05,
@@ -180,6 +187,8 @@ class PixelDQNAgent:
             eps_end=eps_end,
             annealing_num_steps=annealing_num_steps,
             use_action_mask=use_action_mask,
+            local_fraction=explore_local_fraction,
+            local_sigma=explore_local_sigma,
         )
         self.loss_module = make_dqn_loss(
             self.greedy_policy, gamma=gamma, loss_function=loss_function
@@ -238,7 +247,9 @@ class PixelDQNAgent:
             num_actions=int(action_spec.space.n),
             gamma=float(gamma), lr=float(lr), optimizer=optimizer, momentum=float(momentum),
             eps_init=float(eps_init), eps_end=float(eps_end),
-            annealing_num_steps=int(annealing_num_steps), target_update=target_update,
+            annealing_num_steps=int(annealing_num_steps),
+            explore_local_fraction=float(explore_local_fraction),
+            explore_local_sigma=float(explore_local_sigma), target_update=target_update,
             target_update_interval=int(target_update_interval), tau=float(tau),
             replay_capacity=int(replay_capacity), batch_size=int(batch_size),
             prioritized=bool(prioritized), reward_scale=float(reward_scale),

@@ -209,3 +209,48 @@ def test_averaged_network_is_the_ema_of_the_final_parameters():
 def test_bad_average_decay_is_refused(decay):
     with pytest.raises(ValueError, match="average_decay must be in"):
         _agent(fake_suction_env(H), average_decay=decay)
+
+
+def test_local_exploration_reaches_the_acting_policy_and_the_checkpoint():
+    from csar_torchrl.modules import PixelEGreedyModule
+
+    env = fake_suction_env(H)
+    torch.manual_seed(0)
+    agent = _agent(env, eps_init=1.0, eps_end=1.0, explore_local_fraction=1.0,
+                   explore_local_sigma=1.0)
+    assert isinstance(agent.exploration_module, PixelEGreedyModule)
+    td = env.reset()
+    greedy = int(agent.act(td.clone(), explore=False)["action"])
+    picks = torch.tensor([int(agent.act(td.clone())["action"]) for _ in range(200)])
+    # every exploring pick is next to the greedy pixel (sigma 1: |offset| <= 4 with
+    # probability 1 - 6e-5 per axis), and not all on it
+    assert ((picks // H - greedy // H).abs() <= 4).all()
+    assert ((picks % H - greedy % H).abs() <= 4).all()
+    assert (picks != greedy).float().mean() > 0.3
+    state = agent.state_dict()
+    assert state["config"]["explore_local_fraction"] == 1.0
+    other = _agent(env, explore_local_fraction=1.0, explore_local_sigma=1.0)
+    other.load_state_dict(state)
+    assert float(other.exploration_module.eps) == 1.0
+
+
+def test_local_exploration_config_keys_and_pretraining_cache_key():
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from csar_torchrl.experiments.experiment import _pretrain_parts, build_agents
+
+    cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "recipes" / "config" / "csar"
+                         / "config.yaml")
+    cfg.net.heightmap_size = H
+    assert cfg.agent.explore_local_fraction == 0.0  # off by default
+    old = OmegaConf.create(OmegaConf.to_container(cfg))
+    del old.agent["explore_local_fraction"], old.agent["explore_local_sigma"]
+    # off: the pre-training caches written before the option are reused
+    assert _pretrain_parts(cfg) == _pretrain_parts(old)
+    on = OmegaConf.merge(cfg, {"agent": {"explore_local_fraction": 0.5}})
+    assert _pretrain_parts(on) != _pretrain_parts(cfg)
+    (agent,) = build_agents(on, fake_suction_env(H).action_spec, 1)
+    assert agent.exploration_module.local_fraction == 0.5
+    assert agent.exploration_module.local_sigma == cfg.agent.explore_local_sigma
