@@ -281,7 +281,9 @@ def kinds(args) -> None:
         from csar_torchrl.experiments.experiment import ensure_pretrained
 
         pre = _start_agent(cfg, ensure_pretrained(cfg, float(cfg.pretrain.level))[0])
-        policies[f"pre-trained start, level {float(cfg.pretrain.level):.1f}"] = (
+        others = "" if runs else "".join(f", {o}" for o in args.override
+                                         if not o.startswith("pretrain.level="))
+        policies[f"pre-trained start, level {float(cfg.pretrain.level):.1f}{others}"] = (
             lambda td: pre.act(td, explore=False))
     policies["heuristic"] = DepthHeuristicPolicy()
     counts: dict[str, dict[str, dict[str, list[int]]]] = {}
