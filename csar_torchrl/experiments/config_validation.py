@@ -90,6 +90,8 @@ _ENV_RULES = {
     "heightmap_resolution": Float(0, lo_open=True, doc="metres per pixel"),
     "num_objects": Int(1),
     "object_size": Float(0, lo_open=True, doc="metres"),
+    "footprint_scale": Float(0.5, 3, also=(list, tuple),
+                             doc="top enlargement, or [lo, hi] drawn per scene"),
     "reality_gap": Float(0, also=(dict,), doc="RealityGap scale: 0 none, 1 default"),
     "max_steps": Int(1, null=True),
     "max_consecutive_failures": Int(1, null=True),

@@ -143,6 +143,10 @@ def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_
         raise ValueError(f"the config has no env.{kind} section; cells are 'sim' or 'real'.")
     section = OmegaConf.create(OmegaConf.to_container(cfg.env[kind], resolve=True))
     section.object_set = object_set  # a plain copy: hydra's configs refuse new keys (struct)
+    if kind == "sim":
+        # a cell is its set at the sim's own sizes: a footprint randomized for training
+        # (env.sim.footprint_scale) leaves the held-out scenes, and the baselines', as they are
+        section.pop("footprint_scale", None)
     return make_env(section, seed)
 
 

@@ -279,6 +279,19 @@ def test_eval_env_of_a_cell_under_a_struct_config():
     assert "object_set" not in cfg.env.sim  # the run's config is not modified
 
 
+def test_sim_eval_cells_keep_the_sims_own_sizes_under_footprint_randomization():
+    from csar_torchrl.experiments.frozen_eval import make_eval_env
+
+    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke",
+                              overrides=["+env.sim.footprint_scale=[1.0,1.5]"])
+    env = make_eval_env(cfg, "sim", "novel")
+    try:  # the held-out scenes (and the baselines') do not follow a training randomization
+        assert env.backend.footprint_scale == (1.0, 1.0)
+    finally:
+        env.close()
+    assert list(cfg.env.sim.footprint_scale) == [1.0, 1.5]  # training keeps its draws
+
+
 def test_load_policy_deploys_the_averaged_network_where_the_run_kept_one(tmp_path):
     cfg = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=["strategy=sim_to_real"])
     run = tmp_path / "run"

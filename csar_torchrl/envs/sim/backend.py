@@ -15,6 +15,7 @@ The suction primitive (:meth:`PyBulletBackend.pick`), step by step:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -29,6 +30,19 @@ from csar_torchrl.envs.suction_env import Heightmaps, PickOutcome, SuctionBacken
 __all__ = ["PyBulletBackend", "CAMERA_MODES"]
 
 CAMERA_MODES = ("pinhole", "orthographic")
+#: random layouts tried before a scene's objects are declared not to fit the workspace
+LAYOUT_ATTEMPTS = 20
+
+
+def _scale_range(footprint_scale: float | Sequence[float]) -> tuple[float, float]:
+    """``footprint_scale`` as ``(lo, hi)``: a number ``s`` is ``(s, s)``."""
+    if isinstance(footprint_scale, (int, float)):
+        return float(footprint_scale), float(footprint_scale)
+    values = tuple(float(v) for v in footprint_scale)
+    if len(values) != 2 or not values[0] <= values[1]:
+        raise ValueError(f"footprint_scale must be a number or (lo, hi) with lo <= hi, got "
+                         f"{footprint_scale!r}.")
+    return values
 
 
 class PyBulletBackend(SuctionBackend):
@@ -42,6 +56,10 @@ class PyBulletBackend(SuctionBackend):
             ``"novel"``, ``"mixed"``, ``"unseen"``).
         num_objects: objects per episode.
         object_size: cube side (metres) for ``"cubes"``.
+        footprint_scale: top enlargement of every shape but cubes
+            (:func:`~csar_torchrl.envs.objects.make_object_specs`): a number, or ``(lo, hi)``
+            to draw one uniformly per scene (domain randomization of the object sizes, e.g.
+            ``(1.0, 1.5)`` spans the sim's sizes and the simulated real cell's).
         camera: ``"pinhole"`` (render RGB-D, project with :mod:`~csar_torchrl.envs.heightmap`)
             or ``"orthographic"`` (render the heightmap directly).
         pinhole_camera: the :class:`~csar_torchrl.envs.camera.PinholeCamera`; default 640x480
@@ -62,6 +80,7 @@ class PyBulletBackend(SuctionBackend):
         object_set: str = "cubes",
         num_objects: int = 10,
         object_size: float = 0.05,
+        footprint_scale: float | Sequence[float] = 1.0,
         camera: str = "pinhole",
         pinhole_camera: PinholeCamera | None = None,
         motion: str = "physics",
@@ -81,8 +100,10 @@ class PyBulletBackend(SuctionBackend):
         self.object_set = object_set
         self.num_objects = int(num_objects)
         self.object_size = float(object_size)
-        make_object_specs(object_set, self.num_objects, np.random.default_rng(0),
-                          size=self.object_size)  # validates the set name / size early
+        self.footprint_scale = _scale_range(footprint_scale)
+        for scale in self.footprint_scale:  # validates the set name / size / scale early
+            make_object_specs(object_set, self.num_objects, np.random.default_rng(0),
+                              size=self.object_size, footprint_scale=scale)
         self.camera_mode = camera
         self.pinhole_camera = pinhole_camera or PinholeCamera.top_down(
             center=workspace.center, height=workspace.table_z + 0.6
@@ -113,15 +134,36 @@ class PyBulletBackend(SuctionBackend):
         self._rng = np.random.default_rng(int(seed))
 
     def reset_scene(self) -> None:
+        lo, hi = self.footprint_scale
+        # a fixed scale draws nothing: its scenes are those of the sets without the option
+        scale = lo if lo == hi else float(self._rng.uniform(lo, hi))
         specs = make_object_specs(self.object_set, self.num_objects, self._rng,
-                                  size=self.object_size)
+                                  size=self.object_size, footprint_scale=scale)
         self.world.build(specs)
         self.robot.reset()
         self._dropped = 0
         radii = [s.footprint_radius for s in specs]
+        for _ in range(LAYOUT_ATTEMPTS):
+            layout = self._layout(radii)
+            if layout is not None:
+                break
+        else:
+            raise ValueError(
+                f"Could not place {self.num_objects} objects without overlap in the "
+                f"workspace ({LAYOUT_ATTEMPTS} layouts tried); lower num_objects (or the "
+                "object size / footprint_scale)."
+            )
+        for body, (x, y, yaw) in zip(self.world.object_ids, layout, strict=True):
+            self.world.place_object(body, x, y, yaw)
+        self.world.step(5 if self.robot.motion == "physics" else 1)
+
+    def _layout(self, radii: list[float]) -> list[tuple[float, float, float]] | None:
+        """Random non-overlapping ``(x, y, yaw)`` per footprint radius; ``None`` when an
+        object found no free spot (the caller starts a new layout)."""
         (x0, x1), (y0, y1), _ = self.workspace.bounds
         placed: list[tuple[float, float, float]] = []
-        for body, r in zip(self.world.object_ids, radii, strict=True):
+        layout = []
+        for r in radii:
             lo_x, hi_x = x0 + r + self.placement_margin, x1 - r - self.placement_margin
             lo_y, hi_y = y0 + r + self.placement_margin, y1 - r - self.placement_margin
             if lo_x >= hi_x or lo_y >= hi_y:
@@ -136,13 +178,10 @@ class PyBulletBackend(SuctionBackend):
                        for px, py, pr in placed):
                     break
             else:
-                raise ValueError(
-                    f"Could not place {self.num_objects} objects without overlap in the "
-                    f"workspace; lower num_objects (or the object size)."
-                )
+                return None
             placed.append((x, y, r))
-            self.world.place_object(body, x, y, float(self._rng.uniform(-math.pi, math.pi)))
-        self.world.step(5 if self.robot.motion == "physics" else 1)
+            layout.append((x, y, float(self._rng.uniform(-math.pi, math.pi))))
+        return layout
 
     def observe(self) -> Heightmaps:
         if self.camera_mode == "orthographic":

@@ -225,3 +225,54 @@ def test_envbase_kwargs_and_action_mask_on_the_spec():
         env.close()
     with pytest.raises(ValueError, match="unbatched"):
         SimUR5Env(**TINY, batch_size=[2])
+
+
+def _footprints(env):
+    return sorted(round(s, 4) for s in (env.backend.world.object_specs[b].footprint_radius
+                                        for b in env.backend.world.object_ids))
+
+
+def test_footprint_scale_fixed_and_drawn_per_scene():
+    from csar_torchrl.envs.objects import make_object_specs, max_footprint_radius
+
+    base = dict(SMALL, object_set="novel", num_objects=4, seed=5)
+    env = SimUR5Env(**base, footprint_scale=1.3)
+    try:
+        env.reset()
+        specs = make_object_specs("novel", 4, np.random.default_rng(5), footprint_scale=1.3)
+        # a fixed scale draws nothing more: the scene's shapes are those of make_object_specs
+        assert _footprints(env) == sorted(round(s.footprint_radius, 4) for s in specs)
+    finally:
+        env.close()
+    env = SimUR5Env(**base, footprint_scale=(1.0, 1.5))
+    try:
+        radii = []
+        for _ in range(6):
+            env.reset()
+            radii.append(_footprints(env))
+        # drawn per scene: the scenes' sizes differ, and stay within the range's bounds
+        assert len({tuple(r) for r in radii}) == 6
+        top = max_footprint_radius("novel", footprint_scale=1.5)
+        assert all(r <= top + 1e-4 for rs in radii for r in rs)
+        # some scene is larger than any scene at the sim's own size can be
+        assert max(max(rs) for rs in radii) > max_footprint_radius("novel", footprint_scale=1.0)
+        assert env.config["footprint_scale"] == (1.0, 1.5)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("bad", [(1.5, 1.0), (1.0,), (1.0, float("nan")), 4.0, float("inf")])
+def test_bad_footprint_scale_raises(bad):
+    with pytest.raises(ValueError, match="footprint_scale"):
+        SimUR5Env(**SMALL, object_set="mixed", footprint_scale=bad)
+
+
+def test_crowded_scenes_retry_the_layout_instead_of_failing():
+    # 10 mixed objects at 1.5x: a single random sequential layout fails in about 1 scene of
+    # 30 (measured), a new layout then succeeds
+    env = SimUR5Env(**SMALL, object_set="mixed", num_objects=10, footprint_scale=1.5, seed=3)
+    try:
+        for _ in range(40):
+            assert env.reset()["object_count"].item() == 10
+    finally:
+        env.close()
