@@ -125,6 +125,7 @@ def _csar_schema() -> dict[str, Any]:
         "env.real": Kwargs(rules=_ENV_RULES),
         "net": Kwargs(rules=_NET_RULES),
         "agent": agent_kwargs(),
+        "real_agent": agent_kwargs(),
         "consensus.topology": Choice(*TOPOLOGIES),
         "consensus.weights": Choice("metropolis", "max_degree"),
         "consensus.center_self_weight": Float(0, 1, lo_open=True, hi_open=True, null=True,

@@ -57,6 +57,7 @@ from csar_torchrl.experiments.distributed_rank import (
     rank_names,
 )
 from csar_torchrl.experiments.experiment import (
+    _plain,
     build_agents,
     ensure_pretrained,
     make_env,
@@ -220,8 +221,9 @@ class DistributedCSARRun(RankCollectives):
         env_cfg = cfg.env.real if self.name == "real" else cfg.env.sim
         factory = partial(make_env, env_cfg)
         env = factory(derive_seed(seed, 0, start))
+        real_overrides = _plain(cfg.get("real_agent") or {}) if self.name == "real" else {}
         agent = build_agents(cfg, env.action_spec, 1,
-                             agent_overrides={"device": str(self.device)})[0]
+                             agent_overrides={**real_overrides, "device": str(self.device)})[0]
         if init_state is not None:
             load_pretrained(agent, init_state)
         topology = make_topology(cfg.consensus.topology, ctx.world_size,

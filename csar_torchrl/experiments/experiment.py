@@ -215,8 +215,11 @@ def train(
     factories = [partial(make_env, cfg.env.real if n == "real" else cfg.env.sim)
                  for n in layout.names]
     envs = [f(derive_seed(seed, i, start)) for i, f in enumerate(factories)]
-    agents = build_agents(cfg, envs[0].action_spec, layout.num_agents,
-                          agent_overrides=agent_overrides)
+    # the real robot's agent may differ (cfg.real_agent: e.g. its own exploration)
+    real_overrides = _plain(cfg.get("real_agent") or {})
+    agents = [build_agents(cfg, envs[0].action_spec, 1, agent_overrides={
+        **(agent_overrides or {}), **(real_overrides if n == "real" else {})})[0]
+        for n in layout.names]
     if init_state is not None:
         for agent in agents:
             load_pretrained(agent, init_state)

@@ -219,6 +219,28 @@ def test_frozen_eval_hook_during_training_leaves_training_unchanged(tmp_path):
         FrozenEvalHook(cfg, run_dir=tmp_path, every=0, total_steps=6)
 
 
+def test_real_agent_overrides_reach_the_real_robots_agent_alone(tmp_path):
+    cfg = _standin_cfg(tmp_path)
+    cfg.agent.explore_local_fraction = 1.0
+    cfg.real_agent = {"explore_local_fraction": 0.0, "eps_end": 0.2}
+    seen = {}
+
+    class Hook:  # a frozen-eval hook's interface, noting each robot's agent
+        def __call__(self, *, step, loop, tracker):
+            seen.update(zip(loop.names, loop.agents, strict=True))
+            return {}
+
+        def summary(self):
+            return {}
+
+    train(cfg, strategy="sim_and_real", run_dir=tmp_path / "run", total_steps=1, seed=0,
+          eval_hook=Hook())
+    assert set(seen) == {"sim0", "real"}
+    assert seen["sim0"].config["explore_local_fraction"] == 1.0
+    assert seen["real"].config["explore_local_fraction"] == 0.0
+    assert seen["real"].config["eps_end"] == 0.2 and seen["sim0"].config["eps_end"] == 0.1
+
+
 def test_policy_module_is_put_in_eval_mode_and_restored():
     env = fake_suction_env(16)
     net = SuctionNet("lite", heightmap_size=16, lite_width=4)

@@ -59,6 +59,9 @@ agent:                    # PixelDQNAgent kwargs
   average_decay: 0.98     # deploy / evaluate an EMA of the weights (~50 steps); 0: the last ones
   precision: auto         # fp32 | bf16 | auto: bf16 where native (docs/performance.md)
 
+real_agent: {}            # agent overrides for the real robot's agent alone, e.g.
+                          # {explore_local_fraction: 0.0} (the sim agents keep `agent`)
+
 consensus:
   topology: star          # star (real robot at the centre) | complete | ring | line | empty
   weights: metropolis

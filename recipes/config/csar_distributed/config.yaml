@@ -70,6 +70,9 @@ agent:                    # PixelDQNAgent kwargs (device comes from `device`)
   reward_scale: 5.0e-4
   precision: auto         # fp32 | bf16 | auto: bf16 where native (docs/performance.md)
 
+real_agent: {}            # agent overrides for the real robot's agent alone, e.g.
+                          # {explore_local_fraction: 0.0} (the sim agents keep `agent`)
+
 consensus:
   topology: star          # star (centre: real_rank) | complete | ring | line | empty
   weights: metropolis
