@@ -16,7 +16,10 @@ Sets, selected by name:
   (5-8 sides), L-shapes, two-level stepped blocks and hexagonal prisms, 2.5-7 cm high;
 - ``"mixed"``: cubes, cylinders and novel shapes in turn (training on varied shapes);
 - ``"unseen"``: crosses and T-shapes (two welded boxes, 2.5-7 cm high), a family that no other
-  set, ``"mixed"`` included, contains: the test of generalization to shapes never trained on.
+  set, ``"mixed"`` included, contains: the test of generalization to shapes never trained on;
+- compositions ``"a+b+..."`` of sets and single shape kinds, taken in turn
+  (:func:`parse_object_set`): ``"cubes+cylinders+l_shape+stepped"`` trains on as many
+  L-shapes and stepped blocks as cubes.
 
 ``footprint_scale`` (every set but cubes) enlarges the flat tops without changing the
 heights: cross-sections (radii, arm and step widths) by ``s``, lengths along an L's arm or a
@@ -32,9 +35,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["MAX_OBJECT_HEIGHT", "ObjectPart", "ObjectSpec", "OBJECT_SETS",
+__all__ = ["MAX_OBJECT_HEIGHT", "ObjectPart", "ObjectSpec", "OBJECT_SETS", "SHAPE_KINDS",
            "REAL_CELL_FOOTPRINT_SCALE", "make_object_specs", "max_footprint_radius",
-           "top_centres", "top_inradius"]
+           "parse_object_set", "top_centres", "top_inradius"]
 
 OBJECT_SETS = ("cubes", "cylinders", "novel", "mixed", "unseen")
 #: Footprint scale of the simulated real cell's cylinders and novel shapes (see module doc).
@@ -118,8 +121,14 @@ def _convex_polygon(rng, n: int, r_min: float, r_max: float) -> tuple[tuple[floa
     return tuple((float(x), float(y)) for x, y in hull)
 
 
-def _novel(rng, k: int, scale: float = 1.0) -> ObjectSpec:
-    kind = ("prism", "l_shape", "stepped", "hexagon")[k % 4]
+NOVEL_KINDS = ("prism", "l_shape", "stepped", "hexagon")
+UNSEEN_KINDS = ("cross", "t_shape")
+#: members of an object-set composition (``"cubes+stepped"``): sets and single shape kinds
+SHAPE_KINDS = ("cube", "cylinder", *NOVEL_KINDS, *UNSEEN_KINDS)
+
+
+def _novel(rng, k: int, scale: float = 1.0, kind: str | None = None) -> ObjectSpec:
+    kind = kind or NOVEL_KINDS[k % 4]
     height = float(rng.uniform(0.025, MAX_OBJECT_HEIGHT))
     long = math.sqrt(scale)  # lengths grow less than widths: the L stays an L
     if kind == "prism":
@@ -156,8 +165,8 @@ def _novel(rng, k: int, scale: float = 1.0) -> ObjectSpec:
                       meta={"kind": kind})
 
 
-def _unseen(rng, k: int, scale: float = 1.0) -> ObjectSpec:
-    kind = ("cross", "t_shape")[k % 2]
+def _unseen(rng, k: int, scale: float = 1.0, kind: str | None = None) -> ObjectSpec:
+    kind = kind or UNSEEN_KINDS[k % 2]
     height = float(rng.uniform(0.025, MAX_OBJECT_HEIGHT))
     long = math.sqrt(scale)
     # arm / bar length; a T's corners are a / sqrt(2) out, so its bar stays shorter (10 fit
@@ -196,32 +205,63 @@ def make_object_specs(
         >>> [s.name for s in make_object_specs("unseen", 3, np.random.default_rng(0))]
         ['cross_0', 't_shape_1', 'cross_2']
     """
-    if object_set not in OBJECT_SETS:
-        raise ValueError(
-            f"Unknown object set {object_set!r}; choose one of {', '.join(OBJECT_SETS)}."
-        )
+    members = parse_object_set(object_set)
     if num_objects < 1:
         raise ValueError(f"num_objects must be >= 1, got {num_objects}.")
     if not 0.5 <= footprint_scale <= 3.0:
         raise ValueError(f"footprint_scale must be in [0.5, 3], got {footprint_scale}; 1 is the "
                          f"sim's sets, {REAL_CELL_FOOTPRINT_SCALE} the simulated real cell's.")
-    if object_set in ("cubes", "mixed"):
+    if {"cubes", "cube"} & set(members):
         if not 0.01 <= size <= 0.15:
             raise ValueError(
                 f"Cube size {size} m is outside [0.01, 0.15] m; the paper uses 0.05 (sim) and "
                 "0.065 (real)."
             )
-    if object_set == "cubes":
-        return [_cube(rng, size, k) for k in range(num_objects)]
-    if object_set == "mixed":
-        return [_cube(rng, size, k) if k % 3 == 0 else _cylinder(rng, k, footprint_scale)
-                if k % 3 == 1 else _novel(rng, k // 3, footprint_scale)
-                for k in range(num_objects)]
-    if object_set == "cylinders":
-        return [_cylinder(rng, k, footprint_scale) for k in range(num_objects)]
-    if object_set == "unseen":
-        return [_unseen(rng, k, footprint_scale) for k in range(num_objects)]
-    return [_novel(rng, k, footprint_scale) for k in range(num_objects)]
+    specs, drawn = [], {"novel": 0, "unseen": 0}  # objects of each set member so far
+    for k in range(num_objects):
+        m = members[k % len(members)]
+        if m in ("cubes", "cube"):
+            specs.append(_cube(rng, size, k))
+        elif m in ("cylinders", "cylinder"):
+            specs.append(_cylinder(rng, k, footprint_scale))
+        elif m in ("novel", "unseen"):
+            make = _novel if m == "novel" else _unseen
+            specs.append(make(rng, drawn[m], footprint_scale))
+            drawn[m] += 1
+        else:  # a single kind; named by the object's index (names stay unique)
+            make = _novel if m in NOVEL_KINDS else _unseen
+            specs.append(make(rng, k, footprint_scale, kind=m))
+    return specs
+
+
+def parse_object_set(object_set: str) -> tuple[str, ...]:
+    """The members of ``object_set``, in the order objects take them.
+
+    A set name (``"cubes"``, ``"cylinders"``, ``"novel"``, ``"unseen"``) is itself;
+    ``"mixed"`` is ``("cubes", "cylinders", "novel")``; a composition ``"a+b+..."`` joins sets
+    and single shape kinds (:data:`SHAPE_KINDS`), e.g. ``"cubes+cylinders+l_shape+stepped"``
+    weights L-shapes and stepped blocks as much as cubes. Object ``k`` is of member
+    ``k % len(members)``; a ``"novel"`` member cycles through its four kinds.
+
+    Examples:
+        >>> parse_object_set("mixed")
+        ('cubes', 'cylinders', 'novel')
+        >>> parse_object_set("cubes+stepped")
+        ('cubes', 'stepped')
+    """
+    if not isinstance(object_set, str):
+        raise ValueError(f"object_set must be a string, got {object_set!r}.")
+    members = ("cubes", "cylinders", "novel") if object_set == "mixed" else tuple(
+        object_set.split("+"))
+    allowed = ("cubes", "cylinders", "novel", "unseen", *SHAPE_KINDS)
+    bad = [m for m in members if m not in allowed]
+    if bad:
+        raise ValueError(
+            f"Unknown object set {object_set!r}: {', '.join(repr(b) for b in bad)} is not a set "
+            f"({', '.join(OBJECT_SETS)}) or a shape kind ({', '.join(SHAPE_KINDS)}); join "
+            "several with '+', e.g. 'cubes+cylinders+stepped'."
+        )
+    return members
 
 
 def max_footprint_radius(object_set: str, *, size: float = 0.05,
@@ -233,17 +273,23 @@ def max_footprint_radius(object_set: str, *, size: float = 0.05,
         >>> round(max_footprint_radius("cylinders", footprint_scale=1.5), 3)
         0.045
     """
+    members = parse_object_set(object_set)
+    if len(members) > 1 or members[0] in SHAPE_KINDS:
+        return max(max_footprint_radius(_SET_OF.get(m, m), size=size,
+                                        footprint_scale=footprint_scale) for m in members)
     s, long = float(footprint_scale), math.sqrt(float(footprint_scale))
     if object_set == "cubes":
         return size / math.sqrt(2.0)
     if object_set == "cylinders":
         return 0.03 * s
-    if object_set == "mixed":
-        return max(size / math.sqrt(2.0), max_footprint_radius("novel", footprint_scale=s))
     if object_set == "unseen":
         return max(math.hypot(0.035 * long, 0.016 * s), 0.06 * long / math.sqrt(2.0))
     return max(0.035 * s, 0.032 * s, 0.07 * long / math.sqrt(2.0),
                math.hypot(0.065 * s / 2, 0.045 * long / 2))
+
+
+_SET_OF = {"cube": "cubes", "cylinder": "cylinders", **{k: "novel" for k in NOVEL_KINDS},
+           **{k: "unseen" for k in UNSEEN_KINDS}}
 
 
 def _top_faces(spec: ObjectSpec, resolution: float) -> tuple[np.ndarray, list[np.ndarray]]:

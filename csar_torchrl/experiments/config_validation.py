@@ -85,6 +85,25 @@ def agent_kwargs() -> Kwargs:
     return Kwargs(_AGENT_RULES, target=PixelDQNAgent)
 
 
+class _ObjectSet(Rule):
+    """An object set or a ``+`` composition of sets and shape kinds (envs.objects)."""
+
+    def describe(self) -> str:
+        from csar_torchrl.envs.objects import OBJECT_SETS, SHAPE_KINDS
+
+        return (f"one of {', '.join(OBJECT_SETS)}, or sets and shape kinds "
+                f"({', '.join(SHAPE_KINDS)}) joined by '+'")
+
+    def accepts(self, value: Any) -> bool:
+        from csar_torchrl.envs.objects import parse_object_set
+
+        try:
+            parse_object_set(value)
+        except ValueError:
+            return False
+        return True
+
+
 _ENV_RULES = {
     "heightmap_size": Int(1),
     "heightmap_resolution": Float(0, lo_open=True, doc="metres per pixel"),
@@ -96,7 +115,7 @@ _ENV_RULES = {
     "max_steps": Int(1, null=True),
     "max_consecutive_failures": Int(1, null=True),
     "action_mask": Bool(),
-    "object_set": Choice("cubes", "cylinders", "novel", "mixed", "unseen"),
+    "object_set": _ObjectSet(),
     "camera": Choice("orthographic", "pinhole"),
     "motion": Choice("kinematic", "physics"),
 }

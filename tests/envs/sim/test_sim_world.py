@@ -8,7 +8,13 @@ import pytest
 from pybullet_utils import bullet_client
 
 from csar_torchrl.envs import SimUR5Env
-from csar_torchrl.envs.objects import make_object_specs, top_centres, top_inradius
+from csar_torchrl.envs.objects import (
+    make_object_specs,
+    max_footprint_radius,
+    parse_object_set,
+    top_centres,
+    top_inradius,
+)
 from csar_torchrl.envs.rewards import GradedReward
 from csar_torchrl.envs.sim import ur5_urdf
 
@@ -54,6 +60,33 @@ def test_object_sets():
     assert not trained_on & {"cross", "t_shape"}  # no set trained on contains them
     with pytest.raises(ValueError, match="Unknown object set 'spheres'"):
         make_object_specs("spheres", 3, rng)
+
+
+def _kind(spec):
+    return spec.meta.get("kind") or spec.name.split("_")[0]
+
+
+def test_object_set_compositions():
+    # "mixed" is the composition cubes + cylinders + novel, draw for draw
+    for n in (1, 10, 23):
+        a = make_object_specs("mixed", n, np.random.default_rng(4))
+        b = make_object_specs("cubes+cylinders+novel", n, np.random.default_rng(4))
+        assert a == b and [s.name for s in a] == [s.name for s in b]
+    specs = make_object_specs("cubes+cylinders+l_shape+stepped", 10, np.random.default_rng(0))
+    assert [_kind(s) for s in specs] == ["cube", "cylinder", "l_shape", "stepped"] * 2 + [
+        "cube", "cylinder"]
+    assert len({s.name for s in specs}) == 10  # names stay unique
+    # a kind member draws the shape its set draws (same generator, same footprint scale)
+    stepped = make_object_specs("stepped", 3, np.random.default_rng(2), footprint_scale=1.5)
+    assert all(_kind(s) == "stepped" for s in stepped)
+    assert max(s.footprint_radius for s in stepped) <= max_footprint_radius(
+        "stepped", footprint_scale=1.5) == max_footprint_radius("novel", footprint_scale=1.5)
+    assert max_footprint_radius("cubes+cross", size=0.05) == max(
+        max_footprint_radius("cubes", size=0.05), max_footprint_radius("unseen"))
+    assert parse_object_set("novel+t_shape") == ("novel", "t_shape")
+    for bad in ("cubes+spheres", "cubes+", "", "Cubes"):
+        with pytest.raises(ValueError, match="Unknown object set"):
+            make_object_specs(bad, 3, np.random.default_rng(0))
 
 
 def _known_scene(env):
