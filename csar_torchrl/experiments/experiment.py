@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import torch
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from csar_torchrl.experiments.plotting import plot_run
 from csar_torchrl.experiments.run_checkpoint import RunCheckpointer
@@ -328,10 +328,24 @@ def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
     }
 
 
+def _pretraining_config(cfg: DictConfig) -> DictConfig:
+    """``cfg`` with ``pretrain.env_sim`` merged into ``env.sim`` (a pre-training on other
+    scenes than the sim agents' CSAR phase); ``cfg`` itself when there is none."""
+    overrides = _plain(cfg.pretrain.get("env_sim") or {})
+    if not overrides:
+        return cfg
+    merged = OmegaConf.merge(cfg, {})
+    with open_dict(merged):
+        for key, value in overrides.items():
+            merged.env.sim[key] = value
+    return merged
+
+
 def ensure_pretrained(cfg: DictConfig, level: float) -> tuple[dict[str, Any], dict[str, Any]]:
     """The pre-trained agent state at success ``level``, from the cache or pre-trained now.
 
-    Pre-training (``sim_only``, one sim agent) runs in ``<cfg.pretrain.cache_dir>/<key>/`` until
+    Pre-training (``sim_only``, one sim agent, on ``env.sim`` with ``pretrain.env_sim``'s
+    overrides) runs in ``<cfg.pretrain.cache_dir>/<key>/`` until
     the windowed sim success reaches ``level``, saving ``level_X.pt`` for every level of
     ``cfg.pretrain.levels`` it passes. A later request for a higher level resumes that run from
     its last checkpoint (replaying the same steps), so cached levels never depend on the order
@@ -343,6 +357,7 @@ def ensure_pretrained(cfg: DictConfig, level: float) -> tuple[dict[str, Any], di
     Raises:
         RuntimeError: the level was not reached within ``cfg.pretrain.max_steps``.
     """
+    cfg = _pretraining_config(cfg)
     parts = _pretrain_parts(cfg)
     cache = Path(cfg.pretrain.cache_dir) / pretrain_key(parts)
     path = level_path(cache, level)

@@ -350,3 +350,18 @@ def test_load_policy_deploys_the_averaged_network_where_the_run_kept_one(tmp_pat
         assert not torch.allclose(q_d4, q_avg)
     finally:
         env.close()
+
+
+def test_pretrain_env_sim_overrides_the_pretraining_scenes_alone(tmp_path):
+    from csar_torchrl.experiments.experiment import _pretrain_parts, _pretraining_config
+
+    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke")
+    OmegaConf.set_struct(cfg, True)  # as hydra hands it over
+    assert _pretraining_config(cfg) is cfg  # none: the cache keys stay what they were
+    cfg.pretrain.env_sim = {"object_set": "cubes+stepped", "footprint_scale": [1.0, 1.5]}
+    pre = _pretraining_config(cfg)
+    assert pre.env.sim.object_set == "cubes+stepped"
+    assert list(pre.env.sim.footprint_scale) == [1.0, 1.5]
+    assert cfg.env.sim.object_set != "cubes+stepped"  # CSAR's sim agents keep env.sim
+    assert "footprint_scale" not in cfg.env.sim
+    assert _pretrain_parts(pre) != _pretrain_parts(cfg)  # another pre-training, another cache

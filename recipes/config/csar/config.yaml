@@ -77,6 +77,7 @@ pretrain:
   seed: 0                 # one pre-training shared by all seeds of a study
   agent:                  # agent overrides during pre-training
     replay_capacity: 1500
+  env_sim: {}             # env.sim overrides during pre-training (e.g. other scenes than CSAR's)
   cache_dir: runs/pretrained
 
 metrics:

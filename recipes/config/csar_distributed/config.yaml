@@ -89,6 +89,7 @@ pretrain:                 # sim-only pre-training, cached (shared with recipes/c
   seed: 0
   agent:
     replay_capacity: 1500
+  env_sim: {}             # env.sim overrides during pre-training
   cache_dir: runs/pretrained
 
 metrics:
