@@ -55,7 +55,9 @@ from csar_torchrl.training.evaluate import make_baselines
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from frozen_eval_studies import (  # noqa: E402  (a sibling module of this script)
+    exploration_study,
     format_by_kind,
+    format_exploration,
     format_gap_sweep,
     format_self_weight,
     over_seeds,
@@ -483,6 +485,7 @@ def report(args) -> None:
                                          baseline=PREVIOUS_DEFAULT))
     unseen_table = {pol: row for p in unseen_parts.values() for pol, row in p["results"].items()}
     sweep, self_weight = reality_gap_sweep(variants, parts), self_weight_study(variants)
+    exploration = exploration_study(variants, parts)
     md = format_table(table)
     if by_kind:
         md += ("\n\nBest pixel on each object sealable, by object kind (fresh scenes):\n\n"
@@ -494,6 +497,9 @@ def report(args) -> None:
         md += ("\n\nSelf-weight study (N sim agents, the real robot's own weight w; "
                "* Metropolis):\n\n" + format_self_weight(self_weight))
         plot_self_weight(self_weight, RESULTS / "csar_self_weight.png")
+    if exploration["rows"]:
+        md += ("\n\nExploration and the sims' training scenes (frozen real agent on the real "
+               "cell, sim0 on the sim cells):\n\n" + format_exploration(exploration))
     if unseen_table:
         md += "\n\nShapes no agent trained on (crosses, T-shapes):\n\n" + format_table(unseen_table)
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -503,6 +509,7 @@ def report(args) -> None:
         "over_seeds": seeds_summary, "paired_vs_default": paired, "reset_from_bin": reset,
         "failure_diagnosis": diagnoses, "unseen_shapes": unseen_table,
         "reality_gap_sweep": sweep, "self_weight_study": self_weight,
+        "exploration_study": exploration,
         "best_pixel_sealable_by_kind": by_kind,
         "parts": parts,
         "machine": machine_info()})

@@ -1,5 +1,6 @@
-"""The studies of ``bench_frozen_eval.py report``: paired tests, the reality-gap sweep and the
-self-weight study, from the part files of finished runs (imported by that script)."""
+"""The studies of ``bench_frozen_eval.py report``: paired tests, the reality-gap sweep, the
+self-weight study and the exploration / training-distribution study, from the part files of
+finished runs (imported by that script)."""
 
 from __future__ import annotations
 
@@ -31,6 +32,93 @@ SELF_WEIGHT_CONTRASTS = (
     ("w 0.5 vs 0.25, N fixed at 1", "num_sim_1", "num_sim_1_w0.25"),
     ("w 0.167 vs 0.25, N fixed at 5", "num_sim_5", "num_sim_5_w0.25"),
 )
+
+
+#: (variant, what differs from the default, the part file of its pre-trained start or None:
+#: the default's start is in its own runs); the exploration and training-distribution study
+EXPLORATION_ROWS = (
+    ("default", "uniform exploration (the default)", None),
+    ("local_0.5", "half the epsilon picks local, every agent", "start-0.5-local0.5"),
+    ("local_1.0", "every epsilon pick local, every agent", "start-0.5-local1.0"),
+    ("local_sims", "sims: every epsilon pick local; real robot: uniform", "start-0.5-local1.0"),
+    ("local_1.0_w0.55", "local_1.0, each sim keeps 0.85 of itself (w = 0.55)",
+     "start-0.5-local1.0"),
+    ("local_1.0_fp", "local_1.0, sim tops drawn 1.0-1.5x per scene (pre-training too)", None),
+    ("local_0.5_sims_hard", "sims: half local, CSAR on 3 L-shapes + 2 stepped blocks of 10; "
+     "real: uniform", "start-0.5-local0.5"),
+    ("topology_empty", "no consensus (every agent alone from the same start)", None),
+)
+EXPLORATION_CELLS = ("real/novel", "sim/cubes", "sim/cylinders", "sim/novel")
+
+
+def exploration_study(variants: dict, parts: dict) -> dict:
+    """Per variant of :data:`EXPLORATION_ROWS`: the frozen real agent on the real cells and
+    sim0 on the sim cells (mean and worst seed), its pre-trained start, the real agent minus
+    the default's and sim0 minus its own start (paired by seed where both exist)."""
+    default_start = next((p["results"]["pre-trained start"] for p in variants.get("default", [])
+                          if "pre-trained start" in p["results"]), {})
+    rows = []
+    for key, what, start_part in EXPLORATION_ROWS:
+        ps = variants.get(key)
+        if not ps:
+            continue
+        if start_part is None:
+            start = default_start if key in ("default", "topology_empty") else {}
+        else:
+            start = next(iter(parts.get(start_part, {}).get("results", {}).values()), {})
+        sim0_vs_start = {}
+        for c in EXPLORATION_CELLS[1:]:
+            if c not in start:
+                continue
+            d = [p["results"][SIM0][c]["success"] - start[c]["success"] for p in ps
+                 if SIM0 in p["results"] and c in p["results"][SIM0]]
+            if d:
+                sim0_vs_start[c] = {"mean": float(np.mean(d)), "worst": float(np.min(d)),
+                                    "seeds_below": int(sum(x < 0 for x in d)), "n": len(d)}
+        rows.append({
+            "variant": key, "what": what, "seeds": sorted(p["seed"] for p in ps),
+            "real": {c: over_seeds(ps, REAL, c) for c in REAL_CELLS},
+            "sim0": {c: over_seeds(ps, SIM0, c) for c in ALL_CELLS},
+            "start": {c: start[c]["success"] for c in ALL_CELLS if c in start},
+            "real_minus_default": {} if key == "default" else _pair(variants, key, "default"),
+            "sim0_minus_default": {} if key == "default" else _pair(variants, key, "default",
+                                                                    SIM0),
+            "sim0_minus_start": sim0_vs_start,
+        })
+    return {"rows": rows}
+
+
+def format_exploration(study: dict) -> str:
+    """The study as two markdown tables: the frozen agents, and the paired contrasts."""
+    def mw(v):
+        return "—" if not v else f"{v['mean']:.2f} ({v['min']:.2f})"
+
+    head = ("| variant | seeds | real agent: real/novel | sim0: sim/cubes | sim/cylinders | "
+            "sim/novel | start: real/novel | sim/cubes | sim/cylinders | sim/novel |")
+    lines = [head, "|---" * 10 + "|"]
+    for r in study["rows"]:
+        start = [r["start"].get(c) for c in EXPLORATION_CELLS]
+        lines.append(f"| {r['variant']}: {r['what']} | {len(r['seeds'])} | "
+                     f"{mw(r['real']['real/novel'])} | "
+                     + " | ".join(mw(r["sim0"][c]) for c in EXPLORATION_CELLS[1:]) + " | "
+                     + " | ".join("—" if v is None else f"{v:.2f}" for v in start) + " |")
+    lines += ["", "| variant | real agent minus default: real/novel | sim0 minus default: "
+              "sim/cylinders | sim/novel | sim0 minus its start: sim/cubes | sim/cylinders | "
+              "sim/novel |", "|---" * 7 + "|"]
+
+    def ci(d, c):
+        v = d.get(c)
+        return "—" if not v else f"{v['diff']:+.2f} [{v['ci95'][0]:+.2f}, {v['ci95'][1]:+.2f}]"
+
+    for r in study["rows"]:
+        own = r["sim0_minus_start"]
+        lines.append(f"| {r['variant']} | {ci(r['real_minus_default'], 'real/novel')} | "
+                     f"{ci(r['sim0_minus_default'], 'sim/cylinders')} | "
+                     f"{ci(r['sim0_minus_default'], 'sim/novel')} | " + " | ".join(
+                         "—" if c not in own else
+                         f"{own[c]['mean']:+.2f} ({own[c]['seeds_below']} of {own[c]['n']} "
+                         "below)" for c in EXPLORATION_CELLS[1:]) + " |")
+    return "\n".join(lines)
 
 
 def gap_variant(gap: str, sim_to_real: bool = False) -> str:
