@@ -215,11 +215,14 @@ def train(
     factories = [partial(make_env, cfg.env.real if n == "real" else cfg.env.sim)
                  for n in layout.names]
     envs = [f(derive_seed(seed, i, start)) for i, f in enumerate(factories)]
-    # the real robot's agent may differ (cfg.real_agent: e.g. its own exploration)
+    # the real robot's agent may differ (cfg.real_agent: e.g. its own exploration); an agent
+    # shared with sim robots (shared_replay) is not the real robot's alone
     real_overrides = _plain(cfg.get("real_agent") or {})
+    drives = [{n for n, a in zip(layout.names, layout.agent_of_env, strict=True) if a == i}
+              for i in range(layout.num_agents)]
     agents = [build_agents(cfg, envs[0].action_spec, 1, agent_overrides={
-        **(agent_overrides or {}), **(real_overrides if n == "real" else {})})[0]
-        for n in layout.names]
+        **(agent_overrides or {}), **(real_overrides if robots == {"real"} else {})})[0]
+        for robots in drives]
     if init_state is not None:
         for agent in agents:
             load_pretrained(agent, init_state)

@@ -227,7 +227,8 @@ def test_real_agent_overrides_reach_the_real_robots_agent_alone(tmp_path):
 
     class Hook:  # a frozen-eval hook's interface, noting each robot's agent
         def __call__(self, *, step, loop, tracker):
-            seen.update(zip(loop.names, loop.agents, strict=True))
+            seen.update({n: loop.agents[a] for n, a in zip(loop.names, loop.agent_of_env,
+                                                           strict=True)})
             return {}
 
         def summary(self):
@@ -239,6 +240,13 @@ def test_real_agent_overrides_reach_the_real_robots_agent_alone(tmp_path):
     assert seen["sim0"].config["explore_local_fraction"] == 1.0
     assert seen["real"].config["explore_local_fraction"] == 0.0
     assert seen["real"].config["eps_end"] == 0.2 and seen["sim0"].config["eps_end"] == 0.1
+    # the one agent of sim_to_real is the real robot's; shared_replay's is shared with sims
+    for strategy, real_own in (("sim_to_real", True), ("shared_replay", False)):
+        seen.clear()
+        train(cfg, strategy=strategy, run_dir=tmp_path / strategy, total_steps=1, seed=0,
+              eval_hook=Hook())
+        assert len({id(a) for a in seen.values()}) == 1
+        assert (seen["real"].config["eps_end"] == 0.2) is real_own
 
 
 def test_policy_module_is_put_in_eval_mode_and_restored():
