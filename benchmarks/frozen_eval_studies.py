@@ -34,10 +34,11 @@ SELF_WEIGHT_CONTRASTS = (
 )
 
 
-#: (variant, what differs from the default, the part file of its pre-trained start or None:
-#: the default's start is in its own runs); the exploration and training-distribution study
+#: (variant, what differs from the default, the part file of its pre-trained start: "default"
+#: for the default's, which is in its own runs; None: not evaluated); the exploration and
+#: training-distribution study
 EXPLORATION_ROWS = (
-    ("default", "uniform exploration (the default)", None),
+    ("default", "uniform exploration (the default)", "default"),
     ("local_0.5", "half the epsilon picks local, every agent", "start-0.5-local0.5"),
     ("local_1.0", "every epsilon pick local, every agent", "start-0.5-local1.0"),
     ("local_sims", "sims: every epsilon pick local; real robot: uniform", "start-0.5-local1.0"),
@@ -46,7 +47,7 @@ EXPLORATION_ROWS = (
     ("local_1.0_fp", "local_1.0, sim tops drawn 1.0-1.5x per scene (pre-training too)", None),
     ("local_0.5_sims_hard", "sims: half local, CSAR on 3 L-shapes + 2 stepped blocks of 10; "
      "real: uniform", "start-0.5-local0.5"),
-    ("topology_empty", "no consensus (every agent alone from the same start)", None),
+    ("topology_empty", "no consensus (every agent alone from the same start)", "default"),
 )
 EXPLORATION_CELLS = ("real/novel", "sim/cubes", "sim/cylinders", "sim/novel")
 
@@ -62,10 +63,8 @@ def exploration_study(variants: dict, parts: dict) -> dict:
         ps = variants.get(key)
         if not ps:
             continue
-        if start_part is None:
-            start = default_start if key in ("default", "topology_empty") else {}
-        else:
-            start = next(iter(parts.get(start_part, {}).get("results", {}).values()), {})
+        start = default_start if start_part == "default" else next(
+            iter(parts.get(start_part, {}).get("results", {}).values()), {})
         sim0_vs_start = {}
         for c in EXPLORATION_CELLS[1:]:
             if c not in start:
