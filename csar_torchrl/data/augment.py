@@ -4,9 +4,9 @@ A suction Q-map over a top-down heightmap is equivariant to rotating or mirrorin
 turning the heightmap by 90 degrees turns the Q-map with it (gravity, the vertical cup and the
 seal do not care about the workspace's orientation). Training on a random one of the 8 symmetries
 of each replayed transition shows the network 8x the scenes for the same robot time. Pixel
-observations of the state and of ``"next"`` get the same transform, and the executed pixel
-(``"action"``, a flat index into the ``H x W`` heightmap) is moved to where that pixel lands, so
-the TD target (a max over the next Q-map) is unchanged.
+observations of the state and of ``"next"`` (and a ``"reward_map"`` ``[H, W]``) get the same
+transform, and the executed pixel (``"action"``, a flat index into the ``H x W`` heightmap) is
+moved to where that pixel lands, so the TD target (a max over the next Q-map) is unchanged.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from tensordict import TensorDictBase
 __all__ = ["RandomD4", "d4_transform"]
 
 PIXEL_KEYS = ("color_heightmap", "depth_heightmap", ("next", "color_heightmap"),
-              ("next", "depth_heightmap"))
+              ("next", "depth_heightmap"), "reward_map")
 MASK_KEYS = ("action_mask", ("next", "action_mask"))
 
 

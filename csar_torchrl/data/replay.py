@@ -33,6 +33,7 @@ OBS_KEYS = ("color_heightmap", "depth_heightmap", "action_mask")
 DONE_KEYS = ("reward", "done", "terminated")
 TRANSITION_KEYS = (
     *OBS_KEYS,
+    "reward_map",  # the sim's ground-truth reward of every pick in the state (optional)
     "action",
     *[("next", k) for k in OBS_KEYS],
     *[("next", k) for k in DONE_KEYS],

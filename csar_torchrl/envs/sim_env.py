@@ -54,6 +54,10 @@ class SimUR5Env(SuctionPickEnv):
         empty_threshold: terminate when fewer objects remain (default 1: empty workspace).
         action_mask: also emit ``"action_mask"`` (cells with an object under them) and keep
             it on the action spec, so random actions respect it.
+        reward_map: also emit ``"reward_map"`` float32 ``[H, W]``: the reward a pick at each
+            cell would earn in the observed scene, from the sim's ground truth
+            (:meth:`~csar_torchrl.envs.sim.PyBulletBackend.reward_map`). Privileged: for a
+            dense loss (``PixelDQNAgent(dense_reward_weight=...)``), never a policy input.
         seed: initial seed of the scene generator.
         device: torch device of the tensors.
         batch_size, run_type_checks, allow_done_after_reset: ``EnvBase`` options (see
@@ -95,6 +99,7 @@ class SimUR5Env(SuctionPickEnv):
         max_consecutive_failures: int | None = 10,
         empty_threshold: int = 1,
         action_mask: bool = False,
+        reward_map: bool = False,
         seed: int = 0,
         device: torch.device | str | None = "cpu",
         batch_size: Sequence[int] | None = None,
@@ -120,7 +125,8 @@ class SimUR5Env(SuctionPickEnv):
         super().__init__(
             backend, reward=reward, max_steps=max_steps,
             max_consecutive_failures=max_consecutive_failures,
-            empty_threshold=empty_threshold, action_mask=action_mask, device=device,
+            empty_threshold=empty_threshold, action_mask=action_mask,
+            reward_map=reward_map, device=device,
             batch_size=batch_size, run_type_checks=run_type_checks,
             allow_done_after_reset=allow_done_after_reset,
         )

@@ -10,7 +10,10 @@ Keys (unbatched env, ``batch_size=[]``):
 
 - ``"color_heightmap"`` uint8 ``[3, H, W]``; ``"depth_heightmap"`` float32 ``[1, H, W]``
   (metres above the table); ``"object_count"`` int64 ``[1]``; ``"suction_success"`` bool
-  ``[1]``; optional ``"action_mask"`` bool ``[H*W]`` (cells higher than ``mask_min_height``).
+  ``[1]``; optional ``"action_mask"`` bool ``[H*W]`` (cells higher than ``mask_min_height``);
+  optional ``"reward_map"`` float32 ``[H, W]`` (``reward_map=True``, simulators only: the
+  reward a pick at each cell would earn in the observed scene; privileged, for the loss of
+  :class:`~csar_torchrl.objectives.DenseRewardDQNLoss`, never a policy input).
 - ``"action"``: ``Categorical(H*W)``, scalar int64, row-major pixel ``i * W + j``. With
   ``action_mask=True`` the spec carries the current mask (``Categorical.update_mask`` on every
   reset and step, as TorchRL's ``ActionMask`` transform does), so ``env.rand_step`` and
@@ -120,6 +123,17 @@ class SuctionBackend(abc.ABC):
     def seed(self, seed: int) -> None:
         """Seed every random choice of the backend (layouts, colours, noise)."""
 
+    def reward_map(self, reward_fn: RewardFn) -> np.ndarray:
+        """float32 ``[H, W]``: the reward a pick at each cell would earn now (ground truth).
+
+        Optional: only a simulator knows it (:meth:`csar_torchrl.envs.sim.PyBulletBackend.
+        reward_map`); :class:`SuctionPickEnv` ``(reward_map=True)`` emits it as an observation.
+        """
+        raise NotImplementedError(
+            f"{type(self).__name__} has no ground-truth reward map (only a simulator knows the "
+            "reward of the picks it did not make); use reward_map=False with this backend."
+        )
+
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release resources (physics client, robot connection)."""
 
@@ -140,6 +154,9 @@ class SuctionPickEnv(EnvBase):
         action_mask: also emit ``"action_mask"`` (cells higher than ``mask_min_height``; all
             ``True`` if none is) and keep the action spec's mask equal to it.
         mask_min_height: height above the table (m) that counts as "object" for the mask.
+        reward_map: also emit ``"reward_map"``, the backend's ground-truth reward of a pick at
+            every cell of the observed scene (:meth:`SuctionBackend.reward_map`; simulators
+            only, a ``ValueError`` for a backend without one).
         device: torch device of the emitted tensors.
         batch_size: ``None`` or ``()``: the env is unbatched (one robot); run several with
             TorchRL's ``SerialEnv``/``ParallelEnv``.
@@ -177,6 +194,7 @@ class SuctionPickEnv(EnvBase):
         empty_threshold: int = 1,
         action_mask: bool = False,
         mask_min_height: float = 0.005,
+        reward_map: bool = False,
         device: torch.device | str | None = "cpu",
         batch_size: Sequence[int] | None = None,
         run_type_checks: bool = False,
@@ -192,7 +210,7 @@ class SuctionPickEnv(EnvBase):
             self._init(backend, reward=reward, max_steps=max_steps,
                        max_consecutive_failures=max_consecutive_failures,
                        empty_threshold=empty_threshold, action_mask=action_mask,
-                       mask_min_height=mask_min_height, device=device,
+                       mask_min_height=mask_min_height, reward_map=reward_map, device=device,
                        run_type_checks=run_type_checks,
                        allow_done_after_reset=allow_done_after_reset)
         except Exception:
@@ -200,7 +218,7 @@ class SuctionPickEnv(EnvBase):
             raise
 
     def _init(self, backend, *, reward, max_steps, max_consecutive_failures, empty_threshold,
-              action_mask, mask_min_height, device, run_type_checks,
+              action_mask, mask_min_height, reward_map, device, run_type_checks,
               allow_done_after_reset) -> None:
         super().__init__(device=device, batch_size=torch.Size([]),
                          run_type_checks=bool(run_type_checks),
@@ -221,6 +239,12 @@ class SuctionPickEnv(EnvBase):
         self.empty_threshold = int(empty_threshold)
         self.use_action_mask = bool(action_mask)
         self.mask_min_height = float(mask_min_height)
+        self.use_reward_map = bool(reward_map)
+        if self.use_reward_map and type(backend).reward_map is SuctionBackend.reward_map:
+            raise ValueError(
+                f"reward_map=True needs a backend that knows the reward of every pick (a "
+                f"simulator); {type(backend).__name__} has none. Use reward_map=False."
+            )
         self._step_count = 0
         self._failures = 0
         self._last: Heightmaps | None = None
@@ -248,6 +272,8 @@ class SuctionPickEnv(EnvBase):
         }
         if self.use_action_mask:
             obs["action_mask"] = Categorical(2, shape=(h * w,), dtype=torch.bool, device=dev)
+        if self.use_reward_map:
+            obs["reward_map"] = Unbounded(shape=(h, w), dtype=torch.float32, device=dev)
         self.observation_spec = Composite(obs, shape=())
         self.action_spec = Categorical(h * w, shape=(), dtype=torch.int64, device=dev)
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32, device=dev)
@@ -284,6 +310,9 @@ class SuctionPickEnv(EnvBase):
                 mask = torch.ones_like(mask)
             out["action_mask"] = mask
             self.action_spec.update_mask(mask.clone())  # random actions respect the mask too
+        if self.use_reward_map:
+            out["reward_map"] = torch.as_tensor(
+                np.asarray(self.backend.reward_map(self.reward_fn), dtype=np.float32), device=dev)
         return out
 
     def action_to_position(self, action: int) -> tuple[tuple[int, int], np.ndarray]:

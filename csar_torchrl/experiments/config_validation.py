@@ -58,6 +58,8 @@ _AGENT_RULES = {
     "explore_local_fraction": Float(0, 1, doc="share of the epsilon picks next to the greedy "
                                                "pixel (0: uniform only)"),
     "explore_local_sigma": Float(0, lo_open=True, doc="offset std of a local pick, in pixels"),
+    "dense_reward_weight": Float(0, doc="weight of the dense Q-map regression on a sim's "
+                                        "reward map (0: off)"),
     "target_update": Choice("hard", "soft"),
     "target_update_interval": Int(1),
     "tau": Float(0, 1, lo_open=True),
@@ -115,6 +117,7 @@ _ENV_RULES = {
     "max_steps": Int(1, null=True),
     "max_consecutive_failures": Int(1, null=True),
     "action_mask": Bool(),
+    "reward_map": Bool(),
     "object_set": _ObjectSet(),
     "camera": Choice("orthographic", "pinhole"),
     "motion": Choice("kinematic", "physics"),

@@ -310,6 +310,8 @@ def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
     if not agent.get("explore_local_fraction", 0.0):  # off: the caches from before the option
         agent.pop("explore_local_fraction", None)
         agent.pop("explore_local_sigma", None)
+    if not agent.get("dense_reward_weight", 0.0):
+        agent.pop("dense_reward_weight", None)
     # the resolved compute precision is part of the pre-training; fp32 (what "auto" resolves to
     # on hardware without native bf16) keeps the cache keys written before agent.precision
     if resolve_precision(agent.pop("precision", "fp32"), cfg.get("device", "cpu")) == "bf16":

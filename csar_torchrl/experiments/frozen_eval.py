@@ -147,6 +147,7 @@ def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_
         # a cell is its set at the sim's own sizes: a footprint randomized for training
         # (env.sim.footprint_scale) leaves the held-out scenes, and the baselines', as they are
         section.pop("footprint_scale", None)
+        section.pop("reward_map", None)  # the sim's privileged training signal, not an input
     return make_env(section, seed)
 
 

@@ -52,6 +52,15 @@ RUN_OUTPUTS = ("config.yaml", "metrics.json", "final.pt", "logs", "plots", "chec
 # keys that may differ on resume without changing the experiment that is replayed
 RESUME_OPERATIONAL = ("resume", "resume_allow_changes", "overwrite", "progress", "num_threads",
                       "run_dir", "runs_root", "total_steps", "logger.mode")
+# options added after runs were written, at the value that leaves a run as it was: a run
+# folder whose config.yaml predates one resumes with it at this value (and only at it)
+RESUME_ADDED_DEFAULTS = {
+    "agent.explore_local_fraction": 0.0,
+    "agent.explore_local_sigma": 1.5,
+    "agent.dense_reward_weight": 0.0,
+    "real_agent": {},
+    "pretrain.env_sim": {},
+}
 
 
 class RunDirError(ValueError):
@@ -237,6 +246,8 @@ def _changed(old: Mapping[str, Any], new: Mapping[str, Any],
         if any(key == k or key.startswith(k + ".") for k in ignore):
             continue
         va, vb = a.get(key, missing), b.get(key, missing)
+        if va is missing and key in RESUME_ADDED_DEFAULTS and vb == RESUME_ADDED_DEFAULTS[key]:
+            continue
         if va != vb:
             diff[key] = (va, vb)
     return diff

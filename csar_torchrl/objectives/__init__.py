@@ -1,6 +1,7 @@
 """Pixel-wise DQN loss set-up (TorchRL DQNLoss) and target-network updaters."""
 
 from csar_torchrl.objectives.dqn import (
+    DenseRewardDQNLoss,
     HardTargetUpdate,
     SoftTargetUpdate,
     make_dqn_loss,
@@ -10,6 +11,7 @@ from csar_torchrl.objectives.dqn import (
 
 __all__ = [
     "make_dqn_loss",
+    "DenseRewardDQNLoss",
     "tie_loss_buffers",
     "HardTargetUpdate",
     "SoftTargetUpdate",

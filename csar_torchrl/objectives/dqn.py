@@ -5,16 +5,25 @@ Loss:                      Huber(Q(s, a; psi) - Y) at the executed pixel a only.
 
 Both are TorchRL's ``DQNLoss``: it gathers the executed pixel from the ``[B, H*W]`` action values,
 so every other pixel of the Q map carries zero gradient.
+
+Optional dense term (:class:`DenseRewardDQNLoss`, not in the paper): where a simulator supplies
+the reward ``R(s, a')`` of *every* pixel (``"reward_map"``, from its ground truth), each pixel is
+also regressed onto ``R(s, a') + B``, with ``B = Y - r`` the executed pick's bootstrap term:
+
+    loss = Huber(Q(s, a) - Y)  +  w * mean_a' Huber(Q(s, a') - (R(s, a') + B))
 """
 
 from __future__ import annotations
 
 import torch
+from tensordict import TensorDict, TensorDictBase
 from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
+from torchrl.objectives.utils import distance_loss
 
 __all__ = [
     "make_dqn_loss",
+    "DenseRewardDQNLoss",
     "tie_loss_buffers",
     "HardTargetUpdate",
     "SoftTargetUpdate",
@@ -51,6 +60,86 @@ def tie_loss_buffers(loss_module: DQNLoss, net: torch.nn.Module) -> int:
     return tied
 
 
+class DenseRewardDQNLoss(DQNLoss):
+    """TorchRL's ``DQNLoss`` plus a dense regression of the whole Q map where a reward map is given.
+
+    A batch with ``reward_map_key`` (float ``[B, H, W]`` or ``[B, H*W]``: the reward a pick at
+    each pixel would have earned in state ``s``, already scaled like ``("next", "reward")``) adds
+
+        w * mean over pixels a' of Huber(Q(s, a') - (R(s, a') + B)),   B = Y - r
+
+    to the loss, ``Y`` the executed pick's TD target and ``r`` its reward, i.e. every pixel is
+    given the executed pick's continuation value (after a pick the scene changes by at most one
+    object). A batch without the key (a real robot's: nobody knows the reward of the picks it
+    did not make) gets exactly ``DQNLoss``. The online Q map is the one ``DQNLoss`` computes
+    (read with a forward hook, no second forward); ``B`` costs one more forward of the target
+    network, without gradients.
+
+    Args:
+        value_network: the greedy Q-value actor, as for ``DQNLoss``.
+
+    Keyword Args:
+        dense_reward_weight (float): ``w`` (> 0).
+        reward_map_key: the batch key of the reward map.
+        **kwargs: ``DQNLoss`` keyword arguments.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Categorical
+        >>> from csar_torchrl.modules import SuctionNet, make_q_actor
+        >>> from csar_torchrl.objectives import make_dqn_loss
+        >>> net = SuctionNet("lite", heightmap_size=16)
+        >>> loss = make_dqn_loss(make_q_actor(net, action_spec=Categorical(256)),
+        ...                      dense_reward_weight=1.0)
+        >>> obs = lambda: {"color_heightmap": torch.zeros(2, 3, 16, 16, dtype=torch.uint8),
+        ...                "depth_heightmap": torch.zeros(2, 1, 16, 16)}
+        >>> batch = TensorDict({**obs(), "action": torch.tensor([0, 5]),
+        ...                     "reward_map": torch.zeros(2, 16, 16),
+        ...                     "next": {**obs(), "reward": torch.zeros(2, 1),
+        ...                              "done": torch.zeros(2, 1, dtype=torch.bool),
+        ...                              "terminated": torch.zeros(2, 1, dtype=torch.bool)}},
+        ...                    batch_size=[2])
+        >>> sorted(loss(batch).keys())
+        ['loss', 'loss_dense']
+    """
+
+    def __init__(self, value_network, *, dense_reward_weight: float,
+                 reward_map_key: str = "reward_map", **kwargs) -> None:
+        weight = float(dense_reward_weight)
+        if not (weight > 0.0 and weight < float("inf")):
+            raise ValueError(f"dense_reward_weight must be a finite number > 0, got "
+                             f"{dense_reward_weight!r}; use make_dqn_loss(...) without it for "
+                             "the plain DQN loss.")
+        super().__init__(value_network, **kwargs)
+        self.dense_reward_weight = weight
+        self.reward_map_key = reward_map_key
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        if self.reward_map_key not in tensordict.keys():
+            return super().forward(tensordict)
+        outputs: list[TensorDictBase] = []
+        hook = self.value_network.register_forward_hook(
+            lambda _module, _args, out: outputs.append(out))
+        try:
+            td_out = super().forward(tensordict)
+        finally:
+            hook.remove()
+        # DQNLoss runs the online network first, on the batch itself
+        q_map = outputs[0].get(self.tensor_keys.action_value)
+        rewards = tensordict.get(self.reward_map_key).reshape(q_map.shape).to(q_map.dtype)
+        with torch.no_grad():
+            target = self.value_estimator.value_estimate(
+                tensordict.clone(False), target_params=self.target_value_network_params
+            ).reshape(-1, 1)
+            reward = tensordict.get(("next", self.tensor_keys.reward)).reshape(-1, 1)
+            dense_target = rewards + (target - reward.to(target.dtype)).to(q_map.dtype)
+        dense = distance_loss(q_map, dense_target, self.loss_function).mean()
+        td_out.set("loss", td_out.get("loss") + self.dense_reward_weight * dense)
+        td_out.set("loss_dense", dense.detach())
+        return td_out
+
+
 def make_dqn_loss(
     actor: QValueActor,
     *,
@@ -58,6 +147,7 @@ def make_dqn_loss(
     loss_function: str = "smooth_l1",
     delay_value: bool = True,
     double_dqn: bool = False,
+    dense_reward_weight: float = 0.0,
 ) -> DQNLoss:
     """TorchRL ``DQNLoss`` with Huber loss, a delayed target network and a TD0 estimator.
 
@@ -69,6 +159,8 @@ def make_dqn_loss(
         loss_function (str): ``"smooth_l1"`` (Huber, paper), ``"l2"`` or ``"l1"``.
         delay_value (bool): use a target network psi^- (paper: yes).
         double_dqn (bool): Double-DQN target (not in the paper).
+        dense_reward_weight (float): > 0: a :class:`DenseRewardDQNLoss` with this weight
+            (batches with a ``"reward_map"`` also regress every pixel); 0: plain ``DQNLoss``.
 
     Examples:
         >>> from torchrl.data import Categorical
@@ -81,12 +173,11 @@ def make_dqn_loss(
     """
     if not 0.0 <= gamma < 1.0:
         raise ValueError(f"gamma must be in [0, 1), got {gamma}; the paper uses 0.5.")
-    loss = DQNLoss(
-        actor,
-        loss_function=loss_function,
-        delay_value=delay_value,
-        double_dqn=double_dqn,
-    )
+    kwargs = dict(loss_function=loss_function, delay_value=delay_value, double_dqn=double_dqn)
+    if dense_reward_weight != 0.0:
+        loss = DenseRewardDQNLoss(actor, dense_reward_weight=dense_reward_weight, **kwargs)
+    else:
+        loss = DQNLoss(actor, **kwargs)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
     return loss
 

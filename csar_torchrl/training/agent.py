@@ -85,6 +85,12 @@ class PixelDQNAgent:
         reward_scale (float): rewards are multiplied by this in the loss (stored unscaled), e.g.
             1/2000 keeps the paper's 0..2000 rewards in the Huber loss's quadratic zone.
         loss_function (str): ``"smooth_l1"`` (Huber, paper), ``"l2"`` or ``"l1"``.
+        dense_reward_weight (float): > 0: transitions that carry a ``"reward_map"`` (a
+            simulator's ground-truth reward of every pixel, ``SimUR5Env(reward_map=True)``)
+            also regress the whole Q map onto it, with this weight
+            (:class:`~csar_torchrl.objectives.DenseRewardDQNLoss`; scaled by
+            ``reward_scale``); transitions without one (a real robot's) train as before.
+            0 (the default): the paper's loss.
         augment (bool): train on a random flip / quarter turn of every transition of the batch
             (:class:`~csar_torchrl.data.RandomD4`; the Q-map is equivariant to the 8 symmetries
             of the square heightmap). Draws from torch's global RNG (checkpointed).
@@ -160,6 +166,7 @@ class PixelDQNAgent:
         storage_dir: str | os.PathLike | None = None,
         reward_scale: float = 1.0,
         loss_function: str = "smooth_l1",
+        dense_reward_weight: float = 0.0,
         augment: bool = False,
         average_decay: float = 0.0,
         use_action_mask: bool = False,
@@ -172,6 +179,9 @@ class PixelDQNAgent:
                              f"{batch_size}.")
         if lr <= 0:
             raise ValueError(f"lr must be > 0, got {lr}.")
+        if not 0.0 <= dense_reward_weight < float("inf"):  # also refuses NaN
+            raise ValueError(f"dense_reward_weight must be a finite number >= 0 (0: off), got "
+                             f"{dense_reward_weight}.")
         if not 0.0 <= average_decay < 1.0:  # also refuses NaN
             raise ValueError(f"average_decay must be in [0, 1) (0: no averaged copy), got "
                              f"{average_decay}.")
@@ -191,7 +201,8 @@ class PixelDQNAgent:
             local_sigma=explore_local_sigma,
         )
         self.loss_module = make_dqn_loss(
-            self.greedy_policy, gamma=gamma, loss_function=loss_function
+            self.greedy_policy, gamma=gamma, loss_function=loss_function,
+            dense_reward_weight=float(dense_reward_weight),
         )
         # no buffer tying needed: the consensus mixer writes into the net's storage in
         # place, which the loss's own BatchNorm buffer objects share
@@ -253,7 +264,8 @@ class PixelDQNAgent:
             target_update_interval=int(target_update_interval), tau=float(tau),
             replay_capacity=int(replay_capacity), batch_size=int(batch_size),
             prioritized=bool(prioritized), reward_scale=float(reward_scale),
-            loss_function=loss_function, augment=bool(augment),
+            loss_function=loss_function, dense_reward_weight=float(dense_reward_weight),
+            augment=bool(augment),
             average_decay=float(average_decay), use_action_mask=bool(use_action_mask),
             precision=self.precision,
         )
@@ -323,6 +335,8 @@ class PixelDQNAgent:
             batch = self._augment(batch)
         if self.reward_scale != 1.0:
             batch["next", "reward"] = batch["next", "reward"].float() * self.reward_scale
+            if "reward_map" in batch.keys():
+                batch["reward_map"] = batch["reward_map"].float() * self.reward_scale
         return batch
 
     # ------------------------------------------------------------------ learning

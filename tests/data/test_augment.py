@@ -95,3 +95,16 @@ def test_agent_trains_on_augmented_batches():
     with pytest.raises(ValueError, match="square heightmap"):
         PixelDQNAgent(SuctionNet("lite", heightmap_size=16), action_spec=Categorical(250),
                       augment=True)
+
+
+def test_reward_map_moves_with_the_heightmap_and_keeps_the_executed_picks_reward():
+    td = _batch()
+    td["reward_map"] = td["depth_heightmap"][:, 0] * 7.0  # a map we can find again
+    out = RandomD4(5, 5, generator=torch.Generator().manual_seed(2))(td)
+    for i in range(td.shape[0]):
+        d0, d1 = td["depth_heightmap"][i, 0].numpy(), out["depth_heightmap"][i, 0].numpy()
+        k = next(k for k, s in enumerate(_numpy_symmetries(d0)) if np.array_equal(s, d1))
+        assert np.array_equal(_numpy_symmetries(td["reward_map"][i].numpy())[k],
+                              out["reward_map"][i].numpy())
+        a0, a1 = int(td["action"][i]), int(out["action"][i])
+        assert td["reward_map"][i].flatten()[a0] == out["reward_map"][i].flatten()[a1]

@@ -48,6 +48,8 @@ def test_every_recipe_config_and_preset_is_valid(recipe, preset):
     ("strategy=shared_replay num_sim=0", "strategy shared_replay needs num_sim >= 1"),
     ("env.sim.object_set=mixd", "env.sim.object_set='mixd': must be one of cubes, cylinders"),
     ("agent.augment=perhaps", "agent.augment='perhaps': must be true or false"),
+    ("agent.dense_reward_weight=-1", "agent.dense_reward_weight=-1: must be a finite number >= 0"),
+    ("+env.sim.reward_map=sometimes", "env.sim.reward_map='sometimes': must be true or false"),
     ("consensus.center_self_weight=1.0",
      "consensus.center_self_weight=1.0: must be a finite number > 0 and < 1"),
     ("consensus.center_self_weight=0.5 consensus.topology=ring",

@@ -138,6 +138,17 @@ def test_write_run_config_keeps_the_file_on_an_unchanged_resume(tmp_path):
         write_run_config(tmp_path, {**cfg, "agent": {"lr": 0.01}}, resume=True)
 
 
+def test_resume_accepts_an_option_added_since_at_the_value_that_changes_nothing(tmp_path):
+    old = {"seed": 0, "agent": {"lr": 0.001}, "real_agent": {}, "resume": False}
+    write_run_config(tmp_path, old)  # written before agent.dense_reward_weight existed
+    new = {**old, "agent": {"lr": 0.001, "dense_reward_weight": 0.0,
+                            "explore_local_fraction": 0.0}, "resume": True}
+    write_run_config(tmp_path, new, resume=True)
+    with pytest.raises(ConfigChangedError, match="agent.dense_reward_weight: \\(absent\\)"):
+        write_run_config(tmp_path, {**new, "agent": {"lr": 0.001, "dense_reward_weight": 1.0}},
+                         resume=True)
+
+
 def test_hydra_run_dir_is_honoured(tmp_path):
     """``hydra.run.dir=...`` (no run_dir) puts the run's files there, not under runs/."""
     env = {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}

@@ -149,3 +149,88 @@ def test_tied_buffers_follow_data_rebinding():
     w.data = torch.full_like(w, 0.5)
     assert any(v is w and torch.all(v == 0.5)
                for _, v in loss.value_network_params.items(True, True))
+
+
+class _ConstantMap(torch.nn.Module):
+    """A Q map that ignores its input: one learnable value per pixel (an exact oracle)."""
+
+    def __init__(self, value):
+        super().__init__()
+        value = torch.as_tensor(value, dtype=torch.float32).reshape(1, 1, H, H)
+        self.q = torch.nn.Parameter(value)
+
+    def forward(self, color, depth):
+        return self.q.expand(color.shape[0], 1, H, H)
+
+
+def _dense_setup(value, *, gamma, weight=1.0):
+    net = _ConstantMap(value)
+    actor = make_q_actor(net, action_spec=Categorical(H * H))
+    return net, make_dqn_loss(actor, gamma=gamma, dense_reward_weight=weight)
+
+
+def test_dense_loss_is_dqn_loss_without_a_reward_map():
+    torch.manual_seed(0)
+    value = torch.rand(H, H)
+    _, plain = _dense_setup(value, gamma=0.5, weight=1.0)
+    plain_ref = make_dqn_loss(make_q_actor(_ConstantMap(value), action_spec=Categorical(H * H)))
+    batch = _batch(3, reward=0.7)
+    out, ref = plain(batch.clone()), plain_ref(batch.clone())
+    assert type(plain).__name__ == "DenseRewardDQNLoss"
+    assert "loss_dense" not in out.keys()
+    assert float(out["loss"]) == pytest.approx(float(ref["loss"]), abs=1e-7)
+    assert type(make_dqn_loss(make_q_actor(_ConstantMap(value), action_spec=Categorical(H * H)),
+                              dense_reward_weight=0.0)).__name__ == "DQNLoss"
+
+
+def test_dense_target_is_the_map_plus_the_executed_picks_bootstrap():
+    """gamma 0.5, Q = c everywhere (target = online at start): Y = r + 0.5 c, so every pixel's
+    dense target is R(a') + 0.5 c, computed here by hand."""
+    c = 0.4
+    net, loss = _dense_setup(torch.full((H, H), c), gamma=0.5, weight=2.0)
+    batch = _batch(2, reward=0.3)
+    rmap = torch.zeros(2, H, H)
+    rmap[0, 3, 4], rmap[1, 7, 7] = 1.0, 0.5
+    batch["reward_map"] = rmap
+    out = loss(batch)
+    expected = torch.nn.functional.smooth_l1_loss(
+        torch.full((2, H * H), c), rmap.flatten(1) + 0.5 * c)
+    assert float(out["loss_dense"]) == pytest.approx(float(expected), rel=1e-5)
+    td_part = torch.nn.functional.smooth_l1_loss(torch.full((2,), c),
+                                                 torch.full((2,), 0.3 + 0.5 * c))
+    assert float(out["loss"]) == pytest.approx(float(td_part + 2.0 * expected), rel=1e-5)
+    # a terminal transition bootstraps nothing: its pixels regress onto R(a') alone
+    batch["next", "terminated"][:] = True
+    batch["next", "done"][:] = True
+    out = loss(batch)
+    assert float(out["loss_dense"]) == pytest.approx(float(torch.nn.functional.smooth_l1_loss(
+        torch.full((2, H * H), c), rmap.flatten(1))), rel=1e-5)
+
+
+def test_dense_loss_reaches_every_pixel_and_is_zero_on_the_right_map():
+    # gamma 0: the exact solution is Q = R; there the dense term vanishes
+    rmap = torch.rand(H, H)
+    net, loss = _dense_setup(rmap, gamma=0.0)
+    batch = _batch(2, reward=0.0)
+    batch["action"] = torch.tensor([0, 1])
+    batch["next", "reward"] = rmap.flatten()[batch["action"]].reshape(2, 1)
+    batch["reward_map"] = rmap.expand(2, H, H).clone()
+    out = loss(batch)
+    assert float(out["loss_dense"]) == pytest.approx(0.0, abs=1e-12)
+    assert float(out["loss"]) == pytest.approx(0.0, abs=1e-12)
+    # off the solution every pixel gets a gradient; the plain loss reaches only the executed ones
+    net.q.data.zero_()
+    loss(batch)["loss"].backward()
+    assert bool((net.q.grad.flatten() != 0).all())
+    net2, plain = _dense_setup(torch.zeros(H, H), gamma=0.0)
+    plain(_batch(2))["loss"].backward()
+    assert int((net2.q.grad.flatten() != 0).sum()) <= 2
+
+
+@pytest.mark.parametrize("weight", [-1.0, float("nan"), float("inf")])
+def test_dense_loss_refuses_a_bad_weight(weight):
+    from csar_torchrl.objectives import DenseRewardDQNLoss
+
+    actor = make_q_actor(_ConstantMap(torch.zeros(H, H)), action_spec=Categorical(H * H))
+    with pytest.raises(ValueError, match="dense_reward_weight"):
+        DenseRewardDQNLoss(actor, dense_reward_weight=weight)

@@ -254,3 +254,74 @@ def test_local_exploration_config_keys_and_pretraining_cache_key():
     (agent,) = build_agents(on, fake_suction_env(H).action_spec, 1)
     assert agent.exploration_module.local_fraction == 0.5
     assert agent.exploration_module.local_sigma == cfg.agent.explore_local_sigma
+
+
+def test_dense_reward_weight_trains_every_pixel_on_the_sims_reward_map():
+    """A sim env with ``reward_map=True`` and an agent with ``dense_reward_weight``: the map is
+    replayed and scaled like the reward, and training on one transition whose executed pick hit
+    the table (so only the dense term knows where the tops are) fits the whole map: the dense
+    loss falls and the greedy Q map ranks the scene's best cells above the rest."""
+    from csar_torchrl.envs import SimUR5Env
+    from csar_torchrl.objectives import DenseRewardDQNLoss
+
+    env = SimUR5Env(heightmap_size=H, heightmap_resolution=0.448 / H, camera="orthographic",
+                    motion="kinematic", num_objects=6, object_set="cubes", reward_map=True,
+                    seed=1)
+    try:
+        torch.manual_seed(0)
+        agent = _agent(env, width=8, dense_reward_weight=1.0, reward_scale=5e-4, batch_size=4,
+                       augment=True, optimizer="adam", lr=3e-3, precision="fp32")
+        assert isinstance(agent.loss_module, DenseRewardDQNLoss)
+        scene = env.reset()
+        table = int(np.flatnonzero(scene["depth_heightmap"].flatten().numpy() < 1e-3)[0])
+        td = env.step(scene.clone().set("action", torch.tensor(table)))
+        assert float(td["next", "reward"]) == 0.0
+        agent.add(td)
+        stored = agent.replay_buffer[0]
+        assert torch.equal(stored["reward_map"], scene["reward_map"])
+
+        def dense_loss():
+            batch = agent._make_batch()
+            # scaled in the loss only (the D4 draw moves the map, its sum stays)
+            assert float(batch["reward_map"][0].sum()) == pytest.approx(
+                float(scene["reward_map"].sum()) * 5e-4, rel=1e-5)
+            return float(agent.loss_module(batch)["loss_dense"])
+
+        def margin():
+            q = agent.act(scene.clone(), explore=False)["action_value"].detach().flatten()
+            best = scene["reward_map"].flatten() >= 1000
+            return float(q[best].mean() - q[~best].mean())
+
+        first = dense_loss()
+        for _ in range(100):
+            agent.backward()
+            agent.optimizer_step()
+        assert dense_loss() < 0.5 * first
+        assert margin() > 0.1
+    finally:
+        env.close()
+
+
+def test_dense_reward_config_keys_and_pretraining_cache_key():
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from csar_torchrl.experiments.experiment import _pretrain_parts, build_agents
+    from csar_torchrl.objectives import DenseRewardDQNLoss
+
+    cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "recipes" / "config" / "csar"
+                         / "config.yaml")
+    cfg.net.heightmap_size = H
+    assert cfg.agent.dense_reward_weight == 0.0  # off by default: the paper's loss
+    old = OmegaConf.create(OmegaConf.to_container(cfg))
+    del old.agent["dense_reward_weight"]
+    assert _pretrain_parts(cfg) == _pretrain_parts(old)  # the caches before the option
+    on = OmegaConf.merge(cfg, {"agent": {"dense_reward_weight": 1.0}})
+    assert _pretrain_parts(on) != _pretrain_parts(cfg)
+    (agent,) = build_agents(on, fake_suction_env(H).action_spec, 1)
+    assert isinstance(agent.loss_module, DenseRewardDQNLoss)
+    (plain,) = build_agents(cfg, fake_suction_env(H).action_spec, 1)
+    assert not isinstance(plain.loss_module, DenseRewardDQNLoss)
+    with pytest.raises(ValueError, match="dense_reward_weight"):
+        _agent(fake_suction_env(H), dense_reward_weight=float("nan"))

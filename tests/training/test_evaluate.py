@@ -322,6 +322,18 @@ def test_sim_eval_cells_keep_the_sims_own_sizes_under_footprint_randomization():
     assert list(cfg.env.sim.footprint_scale) == [1.0, 1.5]  # training keeps its draws
 
 
+def test_sim_eval_cells_drop_the_sims_privileged_reward_map():
+    from csar_torchrl.experiments.frozen_eval import make_eval_env
+
+    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=["+env.sim.reward_map=true"])
+    env = make_eval_env(cfg, "sim", "cubes")
+    try:  # evaluation needs no ground-truth labels (and does not pay their ray casts)
+        assert not env.use_reward_map and "reward_map" not in env.reset().keys()
+    finally:
+        env.close()
+    assert cfg.env.sim.reward_map is True
+
+
 def test_load_policy_deploys_the_averaged_network_where_the_run_kept_one(tmp_path):
     cfg = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=["strategy=sim_to_real"])
     run = tmp_path / "run"

@@ -22,6 +22,7 @@ import numpy as np
 from csar_torchrl.envs.camera import PinholeCamera
 from csar_torchrl.envs.heightmap import Workspace, check_camera_sees_workspace
 from csar_torchrl.envs.objects import make_object_specs
+from csar_torchrl.envs.rewards import RewardFn
 from csar_torchrl.envs.sim.robot import UR5
 from csar_torchrl.envs.sim.suction import SealCheck
 from csar_torchrl.envs.sim.world import PyBulletWorld
@@ -192,6 +193,32 @@ class PyBulletBackend(SuctionBackend):
 
     def object_count(self) -> int:
         return len(self.world.objects_in_workspace())
+
+    def reward_map(self, reward_fn: RewardFn) -> np.ndarray:
+        """The reward a pick at each cell would earn in the current scene, from ground truth.
+
+        A cell earns ``reward_fn(True, mu)`` where the cup's rim seals on one object
+        (:meth:`~csar_torchrl.envs.sim.world.PyBulletWorld.sealable_bodies` with this
+        backend's :class:`~csar_torchrl.envs.sim.suction.SealCheck`; mu: the distance from the
+        cell centre to that object's nearest flat-top centre, as :meth:`pick` measures it) and
+        ``reward_fn(False, None)`` elsewhere. Physics-free: the lift of a sealed pick and the
+        descent are not simulated, so a real pick can differ at a top's edge.
+
+        Returns:
+            float32 ``[H, W]``.
+        """
+        seal, ws = self.seal, self.workspace
+        bodies = self.world.sealable_bodies(
+            rim_radius=seal.rim_radius, flatness_tolerance=seal.flatness_tolerance,
+            rim_points=seal.rim_points, object_ids=self.world.objects_in_workspace())
+        out = np.full(ws.shape, reward_fn(False, None), dtype=np.float32)
+        for body in np.unique(bodies[bodies >= 0]):
+            i, j = np.nonzero(bodies == body)
+            xy = ws.pixel_to_world(i, j)[:, :2]
+            centres = self.world.top_centres(int(body))
+            mu = np.linalg.norm(xy[:, None, :] - centres[None, :, :], axis=-1).min(axis=1)
+            out[i, j] = [reward_fn(True, float(d)) for d in mu]
+        return out
 
     def close(self) -> None:
         self.world.close()

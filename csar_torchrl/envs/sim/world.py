@@ -237,12 +237,22 @@ class PyBulletWorld:
         A cell is sealable when vertical rays at its centre and at ``rim_points`` points of the
         rim circle around it all hit the same object (not the table) and the rim heights differ
         from the centre's by at most ``flatness_tolerance`` -- the rim rule of
-        :class:`~csar_torchrl.envs.sim.suction.SealCheck` on flat tops. For oracles and
-        diagnostics only; no policy observes it.
+        :class:`~csar_torchrl.envs.sim.suction.SealCheck` on flat tops. For oracles, diagnostics
+        and the sim's dense reward map (:meth:`sealable_bodies`); no policy observes it.
 
         Returns:
             bool ``[H, W]`` over ``workspace`` (default: the world's own grid).
         """
+        return self.sealable_bodies(rim_radius=rim_radius, flatness_tolerance=flatness_tolerance,
+                                    rim_points=rim_points, object_ids=object_ids,
+                                    workspace=workspace) >= 0
+
+    def sealable_bodies(
+        self, *, rim_radius: float, flatness_tolerance: float, rim_points: int = 12,
+        object_ids: list[int] | None = None, workspace: Workspace | None = None,
+    ) -> np.ndarray:
+        """:meth:`sealable_cells`, naming the object: int64 ``[H, W]``, the body a cup at the
+        cell's centre seals on, ``-1`` where it seals on none."""
         ws = workspace or self.workspace
         h, w = ws.shape
         (x0, _), (y0, _), (z0, z1) = ws.bounds
@@ -266,7 +276,7 @@ class PyBulletWorld:
 
         body, zc = cast(cx, cy)
         cand = np.flatnonzero(np.isin(body, list(objects)))
-        ok = np.zeros(h * w, dtype=bool)
+        out = np.full(h * w, -1, dtype=np.int64)
         if cand.size:
             ang = np.linspace(0.0, 2.0 * np.pi, int(rim_points), endpoint=False)
             rx = (cx[cand, None] + rim_radius * np.cos(ang)).ravel()
@@ -275,8 +285,9 @@ class PyBulletWorld:
             rb, rz = rb.reshape(len(cand), -1), rz.reshape(len(cand), -1)
             same = (rb == body[cand, None]).all(axis=1)
             flat = (np.abs(rz - zc[cand, None]) <= flatness_tolerance).all(axis=1)
-            ok[cand] = same & flat
-        return ok.reshape(h, w)
+            ok = same & flat
+            out[cand[ok]] = body[cand[ok]]
+        return out.reshape(h, w)
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):

@@ -48,6 +48,8 @@ agent:                    # PixelDQNAgent kwargs
   annealing_num_steps: 100  # eps 0.5 -> 0.1 over the first 100 steps of each phase
   explore_local_fraction: 0.0  # share of the epsilon picks next to the greedy pixel (else uniform)
   explore_local_sigma: 1.5  # their offset's std, in heightmap pixels
+  dense_reward_weight: 0.0  # > 0: sim agents also regress every pixel on the sim's reward map
+                          # (needs env.sim.reward_map=true; docs/agent.md)
   target_update: hard
   target_update_interval: 10
   replay_capacity: 300     # >= T; checkpoints dump the whole storage

@@ -276,3 +276,48 @@ def test_crowded_scenes_retry_the_layout_instead_of_failing():
             assert env.reset()["object_count"].item() == 10
     finally:
         env.close()
+
+
+def test_reward_map_is_the_reward_the_pick_primitive_earns():
+    """The ground-truth reward map against the oracle it models: the kinematic pick itself.
+    Picks on sealable cells (every graded band) and on other object cells; the executed pick's
+    reward must equal the map at its pixel."""
+    env = SimUR5Env(**dict(SMALL, object_set="mixed", num_objects=10), reward_map=True, seed=3)
+    try:
+        assert env.observation_spec["reward_map"].shape == (64, 64)
+        rng = np.random.default_rng(0)
+        bands, n = set(), 0
+        for trial in range(24):
+            td = env.reset()
+            rmap = td["reward_map"]
+            assert rmap.dtype == torch.float32 and rmap.shape == (64, 64)
+            on_object = td["depth_heightmap"][0] > 0.005
+            assert bool((rmap[~on_object] == 0).all())  # the table never pays
+            flat = rmap.flatten().numpy()
+            sealable = np.flatnonzero(flat > 0)
+            cells = sealable if trial % 2 == 0 else np.flatnonzero(on_object.flatten().numpy())
+            action = int(rng.choice(cells))
+            bands.add(float(flat[action]))
+            td["action"] = torch.tensor(action)
+            out = env.step(td)
+            assert float(out["next", "reward"]) == float(flat[action]), (trial, action)
+            n += 1
+            # the map of the next state is the map of the scene after the pick
+            assert "reward_map" in out["next"].keys()
+        assert {0.0, 2000.0} <= bands and len(bands) >= 3  # failures and several bands
+    finally:
+        env.close()
+
+
+def test_reward_map_is_off_by_default_and_refused_without_ground_truth():
+    env = SimUR5Env(**TINY)
+    try:
+        assert "reward_map" not in env.observation_spec.keys()
+        assert "reward_map" not in env.reset().keys()
+    finally:
+        env.close()
+    from csar_torchrl.envs import SuctionPickEnv
+    from tests.envs.test_suction_env import GridBackend  # a backend with no ground truth
+
+    with pytest.raises(ValueError, match="reward_map=True needs a backend"):
+        SuctionPickEnv(GridBackend(), reward_map=True)

@@ -18,6 +18,8 @@ from csar_torchrl.envs.objects import (
 from csar_torchrl.envs.rewards import GradedReward
 from csar_torchrl.envs.sim import ur5_urdf
 
+from .sim_configs import SMALL
+
 
 def test_shipped_urdf_matches_dh_kinematics():
     assert ur5_urdf.URDF_PATH.read_text() == ur5_urdf.urdf_text()
@@ -225,5 +227,26 @@ def test_graded_reward_is_measured_to_the_top_a_stepped_block_offers():
         assert out.success, out.info
         assert out.distance < 1e-3  # it was lx / 4 (~14 mm: reward 100) to the box centre
         assert GradedReward()(out.success, out.distance) == 2000.0
+    finally:
+        env.close()
+
+
+def test_sealable_bodies_name_the_object_sealable_cells_finds():
+    from csar_torchrl.envs.sim.suction import SealCheck
+
+    env = SimUR5Env(**dict(SMALL, object_set="mixed", num_objects=8), seed=5)
+    try:
+        env.reset()
+        world, seal = env.backend.world, SealCheck()
+        kw = dict(rim_radius=seal.rim_radius, flatness_tolerance=seal.flatness_tolerance,
+                  rim_points=seal.rim_points)
+        bodies = world.sealable_bodies(**kw)
+        ok = world.sealable_cells(**kw)
+        assert bodies.shape == ok.shape == (64, 64) and bodies.dtype == np.int64
+        assert np.array_equal(bodies >= 0, ok) and ok.any()
+        assert set(np.unique(bodies[ok]).tolist()) <= set(world.object_ids)
+        only = world.object_ids[0]  # restricting the objects restricts the cells
+        assert np.array_equal(world.sealable_bodies(**kw, object_ids=[only]) >= 0,
+                              bodies == only)
     finally:
         env.close()
