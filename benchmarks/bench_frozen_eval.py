@@ -216,6 +216,25 @@ def d4(args) -> None:
     _save_part(f"d4{args.tag}.json", "d4 " + " ".join(f"--run {r}" for r in args.run), res)
 
 
+def qfilter(args) -> None:
+    """Finished runs' frozen real agents acting on their Q-map as it is and filtered over a
+    k x k window (``QMapFilter``), with the heuristic, on the same held-out scenes."""
+    runs, cfg = _finished_runs(args.run)
+    policies = {}
+    for r in runs:
+        policies[f"csar real (frozen), {r.name}"] = load_policy(r, "real")
+        for k in (int(v) for v in args.kernels.split(",")):
+            for mode in args.modes.split(","):
+                policies[f"csar real (frozen) + {mode} {k}x{k}, {r.name}"] = load_policy(
+                    r, "real", q_filter=k, q_filter_mode=mode, d4_average=args.d4)
+    policies.update(make_baselines(("heuristic",)))
+    cells = dict(CELLS, robots=tuple(args.robots.split(",")))
+    res = evaluate_cells(policies, cfg, progress=print, **cells)
+    _save_part(f"qfilter{args.tag}.json", "qfilter " + " ".join(f"--run {r}" for r in args.run)
+               + f" --kernels {args.kernels} --modes {args.modes} --robots {args.robots}"
+               + (" --d4" if args.d4 else ""), res)
+
+
 def bottleneck(args) -> None:
     """The depth heuristic through a stride-s Q-map: is the lite net's output resolution the
     limit? Its scores are average-pooled s x s and upsampled bilinearly as SuctionNet does."""
@@ -257,6 +276,49 @@ def unseen(args) -> None:
                          **dict(CELLS, object_sets=("unseen",)))
     _save_part(f"unseen{args.tag}.json", "unseen " + " ".join(f"--run {r}" for r in args.run)
                + f" --robots-of-run {args.robots_of_run}", res)
+
+
+#: the components of the simulated real cell's reality gap, each switched off alone
+GAP_PARTS = {
+    "full": {},
+    "no_calibration_error": {"extrinsic_translation_error": 0.0,
+                             "extrinsic_rotation_error_deg": 0.0},
+    "no_lens_distortion": {"distortion": [0.0, 0.0, 0.0, 0.0, 0.0]},
+    "no_depth_noise": {"depth_noise_base": 0.0, "depth_noise_quadratic": 0.0,
+                       "missing_fraction": 0.0},
+    "no_colour_change": {"color_gain_std": 0.0, "color_offset_std": 0.0,
+                         "lighting_gradient": 0.0, "brightness_jitter": 0.0},
+    "sim_seal_rule": {"seal_strictness": 0.0},
+    "no_gap": {"scale": 0.0},
+}
+
+
+def gap_parts(args) -> None:
+    """Finished runs' frozen real agents and the heuristic on the real cell with one component
+    of its reality gap switched off at a time: which part of the cell costs the learned policy
+    its picks (no retraining)."""
+    from omegaconf import OmegaConf
+
+    runs, cfg = _finished_runs(args.run)
+    policies = {f"csar real (frozen), {r.name}": load_policy(r, "real") for r in runs}
+    policies.update(make_baselines(("heuristic",)))
+    out = {}
+    for part in args.parts.split(","):
+        gap = {"_target_": "csar_torchrl.envs.real.sim_hardware.RealityGap",
+               "scale": float(cfg.env.real.get("reality_gap", 1.0)), **GAP_PARTS[part]}
+        part_cfg = OmegaConf.merge(cfg, {"env": {"real": {"reality_gap": gap}}})
+        res = evaluate_cells(policies, part_cfg, progress=print,
+                             **dict(CELLS, robots=("real",), object_sets=tuple(
+                                 args.object_sets.split(","))))
+        out[part] = res
+        print(part)
+        print(format_table(res))
+    write_json(PARTS / f"gap_parts{args.tag}.json", {
+        "command": "python benchmarks/bench_frozen_eval.py gap-parts "
+                   + " ".join(f"--run {r}" for r in args.run)
+                   + f" --parts {args.parts} --object-sets {args.object_sets}",
+        "gap_parts": {k: GAP_PARTS[k] for k in out}, "results": out,
+        "machine": machine_info()})
 
 
 def kinds(args) -> None:
@@ -551,6 +613,18 @@ def main() -> None:
     m.add_argument("--radius", type=int, default=2)
     m.add_argument("--robots", default="real")
     m.add_argument("--tag", default="", help="suffix of the part file (several run sets)")
+    gp = sub.add_parser("gap-parts")
+    gp.add_argument("--run", action="append", required=True)
+    gp.add_argument("--parts", default=",".join(GAP_PARTS))
+    gp.add_argument("--object-sets", default="novel")
+    gp.add_argument("--tag", default="", help="suffix of the part file")
+    qf = sub.add_parser("qfilter")
+    qf.add_argument("--run", action="append", required=True)
+    qf.add_argument("--kernels", default="3")
+    qf.add_argument("--modes", default="min,mean")
+    qf.add_argument("--robots", default="real")
+    qf.add_argument("--d4", action="store_true", help="filter the D4-averaged map")
+    qf.add_argument("--tag", default="", help="suffix of the part file")
     sub.add_parser("bottleneck")
     st = sub.add_parser("start")
     st.add_argument("--override", action="append", default=[])
@@ -578,7 +652,8 @@ def main() -> None:
     torch.set_num_threads(1)
     {"baselines": baselines, "train": train_run, "diagnose": diagnose,
      "reset": reset_count, "report": report, "memory": memory, "unseen": unseen,
-     "bottleneck": bottleneck, "d4": d4, "start": start, "kinds": kinds}[args.cmd](args)
+     "bottleneck": bottleneck, "d4": d4, "start": start, "kinds": kinds,
+     "gap-parts": gap_parts, "qfilter": qfilter}[args.cmd](args)
 
 
 if __name__ == "__main__":

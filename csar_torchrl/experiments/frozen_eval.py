@@ -80,7 +80,8 @@ def _agent_state(run_dir: Path, cfg, robot: str, step: int | None) -> dict[str, 
 
 def load_policy(
     run_dir: str | os.PathLike, robot: str = "real", *, step: int | None = None,
-    averaged: bool | None = None, d4_average: bool = False, device: str | torch.device = "cpu",
+    averaged: bool | None = None, d4_average: bool = False, q_filter: int = 1,
+    q_filter_mode: str = "min", device: str | torch.device = "cpu",
 ) -> TensorDictModuleBase:
     """The deployed greedy policy of ``robot`` in a run folder (a TorchRL ``QValueActor``).
 
@@ -93,7 +94,10 @@ def load_policy(
     itself; ``None`` (default) takes the averaged one where the run kept one, which is what
     the run's own frozen evaluation scored. ``d4_average``: act on the Q-map averaged over the
     heightmap's 8 flips and quarter turns (:class:`~csar_torchrl.modules.D4Average`, 8 forward
-    passes per action).
+    passes per action). ``q_filter=k`` (odd, > 1): act on the ``k x k`` minimum (or, with
+    ``q_filter_mode="mean"``, the mean) of the Q-map (:class:`~csar_torchrl.modules.QMapFilter`:
+    the middle of what the net rates well rather than its single highest pixel), after the D4
+    average when both are asked for.
 
     Raises:
         CheckpointError: the checkpoint is missing, corrupted or does not fit the config.
@@ -104,7 +108,7 @@ def load_policy(
     """
     from hydra.utils import instantiate
 
-    from csar_torchrl.modules import D4Average, make_q_actor
+    from csar_torchrl.modules import D4Average, QMapFilter, make_q_actor
 
     run_dir = Path(run_dir)
     cfg = _run_config(run_dir)
@@ -124,6 +128,8 @@ def load_policy(
     net = net.to(device).eval()
     if d4_average:
         net = D4Average(net).eval()
+    if q_filter != 1:
+        net = QMapFilter(net, kernel=q_filter, mode=q_filter_mode).eval()
     from torchrl.data import Categorical
 
     n = int(state["config"]["num_actions"])
@@ -147,6 +153,7 @@ def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_
         # a cell is its set at the sim's own sizes: a footprint randomized for training
         # (env.sim.footprint_scale) leaves the held-out scenes, and the baselines', as they are
         section.pop("footprint_scale", None)
+        section.pop("seal", None)  # a training cup (e.g. the real one's) leaves the cell as it is
         section.pop("reward_map", None)  # the sim's privileged training signal, not an input
     return make_env(section, seed)
 

@@ -16,11 +16,14 @@ from csar_torchrl.modules.precision import (
     resolve_precision,
 )
 from csar_torchrl.modules.suction_net import SuctionNet
+from csar_torchrl.modules.qmap_filter import QMAP_FILTER_MODES, QMapFilter
 from csar_torchrl.modules.symmetrize import D4Average
 
 __all__ = [
     "SuctionNet",
     "D4Average",
+    "QMapFilter",
+    "QMAP_FILTER_MODES",
     "DepthHeuristicPolicy",
     "flat_top_centre",
     "flat_top_scores",

@@ -368,6 +368,13 @@ def test_load_policy_deploys_the_averaged_network_where_the_run_kept_one(tmp_pat
         torch.testing.assert_close(torch.rot90(q_d4.view(32, 32), 1, (0, 1)),
                                    q_d4_turned.view(32, 32), atol=1e-5, rtol=1e-5)
         assert not torch.allclose(q_d4, q_avg)
+        q_min = load_policy(run, "real", q_filter=3)(td.clone())["action_value"]
+        q_min_ref = -torch.nn.functional.max_pool2d(  # 3x3 minimum, edges replicated
+            torch.nn.functional.pad(-q_avg.view(1, 1, 32, 32), (1, 1, 1, 1), mode="replicate"),
+            3, stride=1)
+        torch.testing.assert_close(q_min, q_min_ref.flatten())
+        q_mean = load_policy(run, "real", q_filter=3, q_filter_mode="mean")(td.clone())
+        assert not torch.allclose(q_mean["action_value"], q_min)
     finally:
         env.close()
 
