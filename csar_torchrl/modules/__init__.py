@@ -15,8 +15,8 @@ from csar_torchrl.modules.precision import (
     compute_dtype,
     resolve_precision,
 )
-from csar_torchrl.modules.suction_net import SuctionNet
 from csar_torchrl.modules.qmap_filter import QMAP_FILTER_MODES, QMapFilter
+from csar_torchrl.modules.suction_net import SuctionNet
 from csar_torchrl.modules.symmetrize import D4Average
 
 __all__ = [
