@@ -58,8 +58,10 @@ from frozen_eval_studies import (  # noqa: E402  (a sibling module of this scrip
     exploration_study,
     format_by_kind,
     format_exploration,
+    format_gap_parts,
     format_gap_sweep,
     format_self_weight,
+    gap_parts_study,
     over_seeds,
     paired_differences,
     plot_gap_sweep,
@@ -503,7 +505,10 @@ def report(args) -> None:
     by_kind = {pol: row for k in [k for k in parts if k.startswith("kinds")]
                for pol, row in parts.pop(k)["results"].items()}
     table: dict[str, dict] = {}
-    for k in ("baselines", "bottleneck", "d4", *sorted(k for k in parts if k.startswith("start-"))):
+    gap_parts = gap_parts_study({k: parts.pop(k) for k in list(parts)
+                                 if k.startswith("gap_parts")})
+    for k in ("baselines", "bottleneck", "d4", *sorted(k for k in parts if k.startswith("start-")),
+              *sorted(k for k in parts if k.startswith("qfilter"))):
         if k in parts:
             table.update(parts[k]["results"])
     for k in [k for k in parts if k.startswith("memory-")]:
@@ -562,6 +567,9 @@ def report(args) -> None:
     if exploration["rows"]:
         md += ("\n\nExploration and the sims' training scenes (frozen real agent on the real "
                "cell, sim0 on the sim cells):\n\n" + format_exploration(exploration))
+    if gap_parts:
+        md += ("\n\nThe real cell with one component of its reality gap switched off (frozen "
+               "default agents, no retraining):\n\n" + format_gap_parts(gap_parts))
     if unseen_table:
         md += "\n\nShapes no agent trained on (crosses, T-shapes):\n\n" + format_table(unseen_table)
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -572,6 +580,7 @@ def report(args) -> None:
         "failure_diagnosis": diagnoses, "unseen_shapes": unseen_table,
         "reality_gap_sweep": sweep, "self_weight_study": self_weight,
         "exploration_study": exploration,
+        "gap_parts": gap_parts,
         "best_pixel_sealable_by_kind": by_kind,
         "parts": parts,
         "machine": machine_info()})

@@ -48,6 +48,13 @@ EXPLORATION_ROWS = (
     ("local_0.5_sims_hard", "sims: half local, CSAR on 3 L-shapes + 2 stepped blocks of 10; "
      "real: uniform", "start-0.5-local0.5"),
     ("topology_empty", "no consensus (every agent alone from the same start)", "default"),
+    ("dense1", "sims: dense ground-truth reward maps, weight 1 (pre-training too)",
+     "start-0.5-dense1"),
+    ("dense1_fp", "dense1, sim tops drawn 1.0-1.5x per scene (pre-training too)",
+     "start-0.5-dense1_fp"),
+    ("realcup", "sims and pre-training with the real cell's cup (13 mm rim, 1.5 mm, 12 deg)",
+     None),
+    ("realcup_dense1_fp", "realcup and dense1_fp together", None),
 )
 EXPLORATION_CELLS = ("real/novel", "sim/cubes", "sim/cylinders", "sim/novel")
 
@@ -341,3 +348,33 @@ def plot_self_weight(study: dict, path: Path) -> Path:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def gap_parts_study(parts: dict) -> dict:
+    """``gap-parts`` part files merged: per component switched off, the real novel success of
+    each frozen run and of the heuristic, and the runs' mean."""
+    rows: dict[str, dict] = {}
+    for part in parts.values():
+        for gap_part, res in part["results"].items():
+            row = rows.setdefault(gap_part, {"runs": {}, "heuristic": None})
+            for pol, cells in res.items():
+                value = cells["real/novel"]["success"]
+                if pol == "heuristic":
+                    row["heuristic"] = value
+                else:
+                    row["runs"][pol.split(",")[-1].strip()] = value
+    for row in rows.values():
+        row["mean"] = float(np.mean(list(row["runs"].values()))) if row["runs"] else None
+    return rows
+
+
+def format_gap_parts(rows: dict) -> str:
+    """One line per component switched off: the runs, their mean, the heuristic."""
+    runs = sorted({r for row in rows.values() for r in row["runs"]})
+    lines = ["| real cell (real novel) | " + " | ".join(runs) + " | mean | heuristic |",
+             "|---" * (len(runs) + 3) + "|"]
+    for name, row in rows.items():
+        cells = [f"{row['runs'][r]:.2f}" if r in row["runs"] else "—" for r in runs]
+        lines.append(f"| {name} | " + " | ".join(cells)
+                     + f" | {row['mean']:.2f} | {row['heuristic']:.2f} |")
+    return "\n".join(lines)

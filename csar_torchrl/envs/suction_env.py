@@ -126,8 +126,9 @@ class SuctionBackend(abc.ABC):
     def reward_map(self, reward_fn: RewardFn) -> np.ndarray:
         """float32 ``[H, W]``: the reward a pick at each cell would earn now (ground truth).
 
-        Optional: only a simulator knows it (:meth:`csar_torchrl.envs.sim.PyBulletBackend.
-        reward_map`); :class:`SuctionPickEnv` ``(reward_map=True)`` emits it as an observation.
+        Optional: only a simulator knows it
+        (:meth:`csar_torchrl.envs.sim.PyBulletBackend.reward_map`); :class:`SuctionPickEnv`
+        ``(reward_map=True)`` emits it as an observation.
         """
         raise NotImplementedError(
             f"{type(self).__name__} has no ground-truth reward map (only a simulator knows the "
