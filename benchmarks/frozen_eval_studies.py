@@ -55,6 +55,8 @@ EXPLORATION_ROWS = (
     ("realcup", "sims and pre-training with the real cell's cup (13 mm rim, 1.5 mm, 12 deg)",
      None),
     ("realcup_dense1_fp", "realcup and dense1_fp together", None),
+    ("real_mixed", "the real robot trains on mixed objects, not cubes only (its novel cell "
+     "then holds kinds it picked, in other scenes)", "default"),
 )
 EXPLORATION_CELLS = ("real/novel", "sim/cubes", "sim/cylinders", "sim/novel")
 
