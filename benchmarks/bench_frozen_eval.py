@@ -569,7 +569,7 @@ def report(args) -> None:
                "cell, sim0 on the sim cells):\n\n" + format_exploration(exploration))
     if gap_parts:
         md += ("\n\nThe real cell with one component of its reality gap switched off (frozen "
-               "default agents, no retraining):\n\n" + format_gap_parts(gap_parts))
+               "agents of finished runs, no retraining):\n\n" + format_gap_parts(gap_parts))
     if unseen_table:
         md += "\n\nShapes no agent trained on (crosses, T-shapes):\n\n" + format_table(unseen_table)
     RESULTS.mkdir(parents=True, exist_ok=True)

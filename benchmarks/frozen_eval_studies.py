@@ -353,18 +353,21 @@ def plot_self_weight(study: dict, path: Path) -> Path:
 
 
 def gap_parts_study(parts: dict) -> dict:
-    """``gap-parts`` part files merged: per component switched off, the real novel success of
+    """``gap-parts`` part files merged: per run set (the variant in the run folders' names,
+    ``seed0-default`` -> ``default``) and component switched off, the real novel success of
     each frozen run and of the heuristic, and the runs' mean."""
     rows: dict[str, dict] = {}
     for part in parts.values():
         for gap_part, res in part["results"].items():
-            row = rows.setdefault(gap_part, {"runs": {}, "heuristic": None})
+            heuristic = res.get("heuristic", {}).get("real/novel", {}).get("success")
             for pol, cells in res.items():
-                value = cells["real/novel"]["success"]
                 if pol == "heuristic":
-                    row["heuristic"] = value
-                else:
-                    row["runs"][pol.split(",")[-1].strip()] = value
+                    continue
+                run = pol.split(",")[-1].strip()
+                variant = run.split("-", 1)[1] if "-" in run else run
+                row = rows.setdefault(f"{variant}: {gap_part}",
+                                      {"runs": {}, "heuristic": heuristic})
+                row["runs"][run.split("-", 1)[0]] = cells["real/novel"]["success"]
     for row in rows.values():
         row["mean"] = float(np.mean(list(row["runs"].values()))) if row["runs"] else None
     return rows
@@ -373,7 +376,7 @@ def gap_parts_study(parts: dict) -> dict:
 def format_gap_parts(rows: dict) -> str:
     """One line per component switched off: the runs, their mean, the heuristic."""
     runs = sorted({r for row in rows.values() for r in row["runs"]})
-    lines = ["| real cell (real novel) | " + " | ".join(runs) + " | mean | heuristic |",
+    lines = ["| runs: real cell (real novel) | " + " | ".join(runs) + " | mean | heuristic |",
              "|---" * (len(runs) + 3) + "|"]
     for name, row in rows.items():
         cells = [f"{row['runs'][r]:.2f}" if r in row["runs"] else "—" for r in runs]
