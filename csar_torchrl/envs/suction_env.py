@@ -88,6 +88,11 @@ class SuctionBackend(abc.ABC):
 
     Implementations: :class:`csar_torchrl.envs.sim.PyBulletBackend` (simulation) and the
     hardware backend in :mod:`csar_torchrl.envs.real`.
+
+    Optional, for simulators only: ``reward_map(reward_fn) -> np.ndarray``, float32 ``[H, W]``,
+    the reward a pick at each cell would earn now (ground truth; see
+    :meth:`csar_torchrl.envs.sim.PyBulletBackend.reward_map`). :class:`SuctionPickEnv`
+    ``(reward_map=True)`` emits it as an observation and refuses a backend without it.
     """
 
     #: The heightmap grid; ``workspace.shape`` is the observation size.
@@ -122,18 +127,6 @@ class SuctionBackend(abc.ABC):
     @abc.abstractmethod
     def seed(self, seed: int) -> None:
         """Seed every random choice of the backend (layouts, colours, noise)."""
-
-    def reward_map(self, reward_fn: RewardFn) -> np.ndarray:
-        """float32 ``[H, W]``: the reward a pick at each cell would earn now (ground truth).
-
-        Optional: only a simulator knows it
-        (:meth:`csar_torchrl.envs.sim.PyBulletBackend.reward_map`); :class:`SuctionPickEnv`
-        ``(reward_map=True)`` emits it as an observation.
-        """
-        raise NotImplementedError(
-            f"{type(self).__name__} has no ground-truth reward map (only a simulator knows the "
-            "reward of the picks it did not make); use reward_map=False with this backend."
-        )
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release resources (physics client, robot connection)."""
@@ -241,7 +234,7 @@ class SuctionPickEnv(EnvBase):
         self.use_action_mask = bool(action_mask)
         self.mask_min_height = float(mask_min_height)
         self.use_reward_map = bool(reward_map)
-        if self.use_reward_map and type(backend).reward_map is SuctionBackend.reward_map:
+        if self.use_reward_map and not callable(getattr(backend, "reward_map", None)):
             raise ValueError(
                 f"reward_map=True needs a backend that knows the reward of every pick (a "
                 f"simulator); {type(backend).__name__} has none. Use reward_map=False."
