@@ -37,7 +37,7 @@ import numpy as np
 
 __all__ = ["MAX_OBJECT_HEIGHT", "ObjectPart", "ObjectSpec", "OBJECT_SETS", "SHAPE_KINDS",
            "REAL_CELL_FOOTPRINT_SCALE", "make_object_specs", "max_footprint_radius",
-           "parse_object_set", "top_centres", "top_inradius"]
+           "parse_object_set", "TopFaces", "top_centres", "top_faces", "top_inradius"]
 
 OBJECT_SETS = ("cubes", "cylinders", "novel", "mixed", "unseen")
 #: Footprint scale of the simulated real cell's cylinders and novel shapes (see module doc).
@@ -292,9 +292,51 @@ _SET_OF = {"cube": "cubes", "cylinder": "cylinders", **{k: "novel" for k in NOVE
            **{k: "unseen" for k in UNSEEN_KINDS}}
 
 
-def _top_faces(spec: ObjectSpec, resolution: float) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Each flat top face of ``spec`` rasterised at ``resolution``: the grid's cell centres
-    (object frame, metres) and one mask per face (parts of equal top height form one face)."""
+@dataclass(frozen=True)
+class TopFaces:
+    """An object's flat top faces, rasterised in its own frame (:func:`top_faces`).
+
+    Attributes:
+        xs: ``[n]`` cell centres along x and along y (object frame, metres).
+        heights: ``[K]`` each face's height above the object's bottom (metres).
+        masks: bool ``[K, n, n]`` (rows y, columns x): the visible part of each face (a higher
+            face hides what lies under it).
+        edge_distances: ``[K, n, n]`` distance (metres) from each cell of a face to that face's
+            edge; 0 off the face.
+        resolution: the cell size (metres).
+    """
+
+    xs: np.ndarray
+    heights: np.ndarray
+    masks: np.ndarray
+    edge_distances: np.ndarray
+    resolution: float
+
+    def edge_distance(self, points: np.ndarray) -> np.ndarray:
+        """Distance (metres) from each ``(x, y)`` point (object frame, ``[N, 2]``) to the edge of
+        the top face under it: the radius of the largest disc centred there that stays on
+        that face. 0 where no face lies under the point."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        n, res = len(self.xs), self.resolution
+        j = np.floor((pts[:, 0] - self.xs[0]) / res + 0.5).astype(np.int64)
+        i = np.floor((pts[:, 1] - self.xs[0]) / res + 0.5).astype(np.int64)
+        inside = (i >= 0) & (i < n) & (j >= 0) & (j < n)
+        out = np.zeros(len(pts))
+        if inside.any():
+            out[inside] = self.edge_distances[:, i[inside], j[inside]].max(axis=0)
+        return out
+
+
+def top_faces(spec: ObjectSpec, *, resolution: float = 0.0005) -> TopFaces:
+    """Each flat top face of ``spec`` rasterised at ``resolution`` (parts of equal top height
+    form one face), with the distance from every cell to its face's edge.
+
+    Examples:
+        >>> cube = make_object_specs("cubes", 1, np.random.default_rng(0), size=0.05)[0]
+        >>> faces = top_faces(cube)
+        >>> [round(float(d), 3) for d in faces.edge_distance(np.array([[0.0, 0.0], [0.02, 0.0]]))]
+        [0.025, 0.005]
+    """
     r = spec.footprint_radius + 2 * resolution
     n = int(math.ceil(2 * r / resolution))
     xs = (np.arange(n) + 0.5) * resolution - r
@@ -317,7 +359,15 @@ def _top_faces(spec: ObjectSpec, resolution: float) -> tuple[np.ndarray, list[np
             z = oz + part.height
         key = round(float(z), 6)
         tops[key] = tops.get(key, np.zeros_like(inside)) | inside
-    return xs, list(tops.values())
+    heights = np.asarray(sorted(tops, reverse=True))
+    masks, covered = [], np.zeros((n, n), dtype=bool)
+    for z in heights:  # highest first: a face is what no higher one covers
+        masks.append(tops[float(z)] & ~covered)
+        covered |= tops[float(z)]
+    # a cell's transform value is the distance to the nearest cell centre off the face, half a
+    # cell beyond the edge
+    dists = np.stack([np.where(m, (_face_distances(m) - 0.5) * resolution, 0.0) for m in masks])
+    return TopFaces(xs, heights, np.stack(masks), dists, float(resolution))
 
 
 def _face_distances(mask: np.ndarray) -> np.ndarray:
@@ -339,8 +389,7 @@ def top_inradius(spec: ObjectSpec, *, resolution: float = 0.0005) -> float:
         >>> round(top_inradius(cube), 3)
         0.025
     """
-    _, faces = _top_faces(spec, resolution)
-    return max(float(_face_distances(m).max()) * resolution for m in faces)
+    return float(top_faces(spec, resolution=resolution).edge_distances.max())
 
 
 def top_centres(spec: ObjectSpec, *, resolution: float = 0.0005) -> np.ndarray:
@@ -361,10 +410,9 @@ def top_centres(spec: ObjectSpec, *, resolution: float = 0.0005) -> np.ndarray:
         >>> len(top_centres(stepped))   # one per step
         2
     """
-    xs, faces = _top_faces(spec, resolution)
+    faces = top_faces(spec, resolution=resolution)
     out = []
-    for mask in faces:
-        dist = _face_distances(mask)
-        i, j = np.nonzero(dist >= dist.max() - 0.5)
-        out.append((float(xs[j].mean()), float(xs[i].mean())))
+    for dist in faces.edge_distances:
+        i, j = np.nonzero(dist >= dist.max() - 0.5 * resolution)  # the tied cells
+        out.append((float(faces.xs[j].mean()), float(faces.xs[i].mean())))
     return np.asarray(out, dtype=np.float64)

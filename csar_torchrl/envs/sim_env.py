@@ -48,7 +48,9 @@ class SimUR5Env(SuctionPickEnv):
             ``"kinematic"`` (fast: joint states set along the path).
         seal: :class:`~csar_torchrl.envs.sim.suction.SealCheck` parameters.
         max_motion_steps: physics-step budget of one arm move.
-        reward: ``"graded"`` (default), ``"binary"`` or a callable ``(success, distance)``.
+        reward: ``"graded"`` (default), ``"binary"``, ``"clearance"`` (paid by the play the
+            rim leaves on the top: :class:`~csar_torchrl.envs.rewards.ClearanceReward`) or a
+            callable ``(success, distance)``.
         max_steps: picks per episode before truncation (default 30; ``None``: no limit).
         max_consecutive_failures: failed picks in a row before truncation (default 10).
         empty_threshold: terminate when fewer objects remain (default 1: empty workspace).

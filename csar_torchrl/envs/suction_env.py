@@ -44,7 +44,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from csar_torchrl.envs.heightmap import Workspace
-from csar_torchrl.envs.rewards import RewardFn, make_reward
+from csar_torchrl.envs.rewards import RewardFn, make_reward, reward_measure
 
 __all__ = ["Heightmaps", "PickOutcome", "SuctionBackend", "SuctionPickEnv"]
 
@@ -66,6 +66,9 @@ class PickOutcome:
         success: the object was sealed and really rose (``r_s`` in the paper).
         distance: xy distance (metres) from the suction point to the centre of the object that
             was picked; ``None`` when unknown (real robot) or nothing was picked.
+        clearance: play (metres) between the cup's rim and the edge of the flat top it sealed
+            on (the distance from the suction point to that edge minus the rim radius; can be
+            negative); ``None`` when unknown (real robot) or nothing was sealed.
         object_id: backend-specific id of the picked object, or ``None``.
         protective_stop: the robot stopped itself (real robot); the env truncates the episode.
         needs_reset: the backend cannot continue this episode; the env truncates it.
@@ -74,6 +77,7 @@ class PickOutcome:
 
     success: bool
     distance: float | None = None
+    clearance: float | None = None
     object_id: int | None = None
     protective_stop: bool = False
     needs_reset: bool = False
@@ -139,8 +143,9 @@ class SuctionPickEnv(EnvBase):
         backend: the :class:`SuctionBackend` (sim or real) that executes picks.
 
     Keyword Args:
-        reward: ``"graded"`` (sim), ``"binary"`` (real) or a callable
-            ``(success, distance) -> float`` (see :mod:`csar_torchrl.envs.rewards`).
+        reward: ``"graded"`` (sim), ``"binary"`` (real), ``"clearance"`` (sim) or a callable
+            ``(success, distance) -> float`` (one whose ``measure`` is ``"clearance"`` gets
+            :attr:`PickOutcome.clearance` instead; see :mod:`csar_torchrl.envs.rewards`).
         max_steps: picks per episode before ``truncated`` (``None``: no limit).
         max_consecutive_failures: failed picks in a row before ``truncated`` (``None``: no
             limit).
@@ -228,6 +233,7 @@ class SuctionPickEnv(EnvBase):
         self.backend = backend
         self.workspace = backend.workspace
         self.reward_fn = make_reward(reward)
+        self._reward_measure = reward_measure(self.reward_fn)
         self.max_steps = max_steps
         self.max_consecutive_failures = max_consecutive_failures
         self.empty_threshold = int(empty_threshold)
@@ -352,7 +358,8 @@ class SuctionPickEnv(EnvBase):
         self.last_outcome = outcome
         self._step_count += 1
         self._failures = 0 if outcome.success else self._failures + 1
-        reward = self.reward_fn(bool(outcome.success), outcome.distance)
+        measured = outcome.clearance if self._reward_measure == "clearance" else outcome.distance
+        reward = self.reward_fn(bool(outcome.success), measured)
         self._last = self.backend.observe()
         obs = self._observation(self._last, outcome.success)
         count = int(obs["object_count"])

@@ -22,7 +22,7 @@ import numpy as np
 from csar_torchrl.envs.camera import PinholeCamera
 from csar_torchrl.envs.heightmap import Workspace, check_camera_sees_workspace
 from csar_torchrl.envs.objects import make_object_specs
-from csar_torchrl.envs.rewards import RewardFn
+from csar_torchrl.envs.rewards import RewardFn, reward_measure
 from csar_torchrl.envs.sim.robot import UR5
 from csar_torchrl.envs.sim.suction import SealCheck
 from csar_torchrl.envs.sim.world import PyBulletWorld
@@ -200,7 +200,8 @@ class PyBulletBackend(SuctionBackend):
         A cell earns ``reward_fn(True, mu)`` where the cup's rim seals on one object
         (:meth:`~csar_torchrl.envs.sim.world.PyBulletWorld.sealable_bodies` with this
         backend's :class:`~csar_torchrl.envs.sim.suction.SealCheck`; mu: the distance from the
-        cell centre to that object's nearest flat-top centre, as :meth:`pick` measures it) and
+        cell centre to that object's nearest flat-top centre, as :meth:`pick` measures it; for
+        a reward whose ``measure`` is ``"clearance"``, the rim's play on the top instead) and
         ``reward_fn(False, None)`` elsewhere. Physics-free: the lift of a sealed pick and the
         descent are not simulated, so a real pick can differ at a top's edge.
 
@@ -212,12 +213,16 @@ class PyBulletBackend(SuctionBackend):
             rim_radius=seal.rim_radius, flatness_tolerance=seal.flatness_tolerance,
             rim_points=seal.rim_points, object_ids=self.world.objects_in_workspace())
         out = np.full(ws.shape, reward_fn(False, None), dtype=np.float32)
+        clearance = reward_measure(reward_fn) == "clearance"
         for body in np.unique(bodies[bodies >= 0]):
             i, j = np.nonzero(bodies == body)
             xy = ws.pixel_to_world(i, j)[:, :2]
-            centres = self.world.top_centres(int(body))
-            mu = np.linalg.norm(xy[:, None, :] - centres[None, :, :], axis=-1).min(axis=1)
-            out[i, j] = [reward_fn(True, float(d)) for d in mu]
+            if clearance:
+                measured = self.world.top_edge_distance(int(body), xy) - seal.rim_radius
+            else:
+                centres = self.world.top_centres(int(body))
+                measured = np.linalg.norm(xy[:, None, :] - centres[None, :, :], axis=-1).min(1)
+            out[i, j] = [reward_fn(True, float(d)) for d in measured]
         return out
 
     def close(self) -> None:
@@ -255,6 +260,7 @@ class PyBulletBackend(SuctionBackend):
         # the graded reward's mu: to the nearest centre of a flat top (the object's centre for a
         # cube or a cylinder; a stepped block's or an L's box centre is not on a top it offers)
         distance = float(np.hypot(*(world.top_centres(body) - (x, y)).T).min())
+        clearance = float(world.top_edge_distance(body, np.array([[x, y]]))[0]) - seal.rim_radius
         robot.attach(body)
         robot.move_linear(tip + np.array([0.0, 0.0, self.lift_height]))
         rise = float(world.object_position(body)[2] - start[2])
@@ -268,7 +274,8 @@ class PyBulletBackend(SuctionBackend):
             robot.release()
         robot.go_home()
         info["physics_steps"] = world.physics_steps - steps0
-        return PickOutcome(success, distance=distance, object_id=int(body), info=info)
+        return PickOutcome(success, distance=distance, clearance=clearance, object_id=int(body),
+                           info=info)
 
     def _park(self, body: int) -> None:
         """Lay a dropped object in the bin area outside the workspace (slot grid)."""

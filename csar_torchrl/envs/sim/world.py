@@ -22,7 +22,7 @@ from csar_torchrl.envs.camera import (
     opengl_view_matrix,
 )
 from csar_torchrl.envs.heightmap import Workspace, project_to_heightmap
-from csar_torchrl.envs.objects import ObjectSpec, top_centres
+from csar_torchrl.envs.objects import ObjectSpec, TopFaces, top_centres, top_faces
 from csar_torchrl.envs.sim.ur5_urdf import URDF_PATH
 
 __all__ = ["PyBulletWorld", "ROBOT_GROUP", "SCENE_GROUP"]
@@ -95,6 +95,7 @@ class PyBulletWorld:
         self.object_ids: list[int] = []
         self.object_specs: dict[int, ObjectSpec] = {}
         self._top_centres: dict[int, np.ndarray] = {}
+        self._top_faces: dict[int, TopFaces] = {}
         self.physics_steps = 0
         self.build([])
 
@@ -124,6 +125,7 @@ class PyBulletWorld:
         self.object_ids = []
         self.object_specs = {}
         self._top_centres = {}
+        self._top_faces = {}
         for k, spec in enumerate(specs):
             body = self._create_object(spec, (10.0 + 0.5 * k, 10.0, tz + spec.height / 2))
             self.object_ids.append(body)
@@ -217,6 +219,19 @@ class PyBulletWorld:
         pos, quat = self.client.getBasePositionAndOrientation(body)
         rot = np.asarray(self.client.getMatrixFromQuaternion(quat)).reshape(3, 3)
         return (self._top_centres[body] @ rot.T + np.asarray(pos))[:, :2]
+
+    def top_edge_distance(self, body: int, xy: np.ndarray) -> np.ndarray:
+        """Distance (metres) from each world ``(x, y)`` point (``[N, 2]``) to the edge of the
+        object's top face under it, at its current pose
+        (:meth:`~csar_torchrl.envs.objects.TopFaces.edge_distance`); 0 off the object."""
+        if body not in self._top_faces:  # rasterised on first use
+            self._top_faces[body] = top_faces(self.object_specs[body])
+        pos, quat = self.client.getBasePositionAndOrientation(body)
+        rot = np.asarray(self.client.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        world = np.column_stack([pts, np.full(len(pts), pos[2])])
+        local = (world - np.asarray(pos)) @ rot  # the inverse rotation: rot.T applied per row
+        return self._top_faces[body].edge_distance(local[:, :2])
 
     def objects_in_workspace(self) -> list[int]:
         """Objects whose centre lies inside the workspace rectangle, below its top."""

@@ -278,11 +278,13 @@ def test_crowded_scenes_retry_the_layout_instead_of_failing():
         env.close()
 
 
-def test_reward_map_is_the_reward_the_pick_primitive_earns():
+@pytest.mark.parametrize("reward", ["graded", "clearance"])
+def test_reward_map_is_the_reward_the_pick_primitive_earns(reward):
     """The ground-truth reward map against the oracle it models: the kinematic pick itself.
     Picks on sealable cells (every graded band) and on other object cells; the executed pick's
     reward must equal the map at its pixel."""
-    env = SimUR5Env(**dict(SMALL, object_set="mixed", num_objects=10), reward_map=True, seed=3)
+    env = SimUR5Env(**dict(SMALL, object_set="mixed", num_objects=10), reward_map=True, seed=3,
+                    reward=reward)
     try:
         assert env.observation_spec["reward_map"].shape == (64, 64)
         rng = np.random.default_rng(0)
@@ -301,6 +303,9 @@ def test_reward_map_is_the_reward_the_pick_primitive_earns():
             td["action"] = torch.tensor(action)
             out = env.step(td)
             assert float(out["next", "reward"]) == float(flat[action]), (trial, action)
+            outcome = env.last_outcome
+            if reward == "clearance" and outcome.success:  # paid by the play the pick left
+                assert env.reward_fn(True, outcome.clearance) == float(flat[action])
             n += 1
             # the map of the next state is the map of the scene after the pick
             assert "reward_map" in out["next"].keys()

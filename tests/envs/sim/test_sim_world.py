@@ -250,3 +250,40 @@ def test_sealable_bodies_name_the_object_sealable_cells_finds():
                               bodies == only)
     finally:
         env.close()
+
+
+def test_top_edge_distance_against_ray_cast_seals_of_wider_cups():
+    """The rim's play on a top (rasterised from the object's shape) against an oracle that
+    never reads the shape: PyBullet rays. A cup ``extra`` wider than the sim's seals on a
+    cell exactly where the play left to the sim's rim there is at least ``extra``."""
+    from csar_torchrl.envs.sim.suction import SealCheck
+
+    env = SimUR5Env(**dict(SMALL, object_set="mixed", num_objects=10), seed=2)
+    try:
+        env.reset()
+        world, seal, ws = env.backend.world, SealCheck(), env.workspace
+        kw = dict(flatness_tolerance=seal.flatness_tolerance, rim_points=72)
+        bodies = world.sealable_bodies(rim_radius=seal.rim_radius, **kw)
+        i, j = np.nonzero(bodies >= 0)
+        xy = ws.pixel_to_world(i, j)[:, :2]
+        play = np.array([world.top_edge_distance(int(b), p[None])[0] for b, p in
+                         zip(bodies[i, j], xy, strict=True)]) - seal.rim_radius
+        # PyBullet's rays hit up to ~1.5 mm outside a shape (its collision margin)
+        assert play.min() > -2e-3  # a cell the sim's rim seals on leaves it room
+        for extra in (0.003, 0.006):
+            wider = world.sealable_bodies(rim_radius=seal.rim_radius + extra, **kw)[i, j] >= 0
+            clear = np.abs(play - extra) > 0.0015
+            assert clear.mean() > 0.6
+            assert wider[clear].any() and (~wider[clear]).any()
+            np.testing.assert_array_equal(wider[clear], play[clear] >= extra)
+        # cells whose vertical ray meets no object: off every object's top
+        cells = ws.pixel_to_world(*np.nonzero(np.ones(ws.shape, dtype=bool)))[:, :2]
+        hits = [world.client.rayTestBatch([(x, y, 0.5) for x, y in cells[k:k + 4096]],
+                                          [(x, y, -0.1) for x, y in cells[k:k + 4096]])
+                for k in range(0, len(cells), 4096)]
+        table = cells[[h[0] not in world.object_ids for batch in hits for h in batch]]
+        assert 0 < len(table) < len(cells)
+        for body in world.object_ids:
+            assert not world.top_edge_distance(body, table).any()
+    finally:
+        env.close()
