@@ -57,6 +57,8 @@ EXPLORATION_ROWS = (
     ("realcup_dense1_fp", "realcup and dense1_fp together", None),
     ("real_mixed", "the real robot trains on mixed objects, not cubes only (its novel cell "
      "then holds kinds it picked, in other scenes)", "default"),
+    ("clearance", "sims and pre-training paid by the rim's play on the top (reward=clearance)",
+     "start-0.5-clearance"),
 )
 EXPLORATION_CELLS = ("real/novel", "sim/cubes", "sim/cylinders", "sim/novel")
 

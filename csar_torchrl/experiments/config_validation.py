@@ -127,6 +127,7 @@ _NET_RULES = {
     "heightmap_size": Int(1),
     "lite_width": Int(1),
     "lite_stride": Int(1),
+    "refine_width": Int(0),
 }
 _FRACTION = dict(lo=0, hi=1, lo_open=True)
 
@@ -242,7 +243,7 @@ def _pretrain_sim_schema() -> dict[str, Any]:
         "resume_allow_changes": ListOf(Str()),
         "env": Kwargs(rules={**_ENV_RULES,
                              "object_set": Choice("cubes", "cylinders", "novel", "unseen"),
-                             "reward": Choice("graded", "binary")},
+                             "reward": Choice("graded", "binary", "clearance")},
                       target="csar_torchrl.envs.SimUR5Env"),
         "net": Kwargs(rules=_NET_RULES, target=SuctionNet),
         "agent": agent_kwargs(),

@@ -58,6 +58,18 @@ def _lite_trunk(width: int, stride: int) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def _refinement(width: int) -> nn.Sequential:
+    """Three 3x3 conv layers over (Q map, depth) at full resolution -> a residual Q map; the
+    last (1x1) layer is zero, so the refinement starts as the identity."""
+    layers: list[nn.Module] = []
+    for cin in (2, width, width):
+        layers += _conv_bn_relu(cin, width, 1)
+    out = nn.Conv2d(width, 1, kernel_size=1)
+    nn.init.zeros_(out.weight)
+    nn.init.zeros_(out.bias)
+    return nn.Sequential(*layers, out)
+
+
 class SuctionNet(nn.Module):
     """Pixel-wise suction Q-network over colour and depth heightmaps.
 
@@ -86,6 +98,11 @@ class SuctionNet(nn.Module):
         channels_last (bool): run the trunks on channels_last (NHWC) activations, which oneDNN
             and cuDNN convolve faster (paper net on this CPU: see docs/performance.md).
             Defaults to True.
+        refine_width (int): 0 (the default) or the width of a full-resolution refinement: three
+            3x3 conv layers over the upsampled Q map and the depth heightmap (a 7-pixel
+            receptive field) add a residual to the map, so that its value can change within
+            one heightmap pixel of a top's edge, which the trunks' ``stride`` cannot. Its last
+            layer starts at zero: a new net's Q map is the coarse one.
 
     The trunks compute in the dtype of the weights: float32 for the net itself (bf16 under
     ``torch.autocast``), bfloat16 for a bf16 :class:`~csar_torchrl.modules.InferenceCopy`.
@@ -119,6 +136,7 @@ class SuctionNet(nn.Module):
         depth_mean: float = 0.01,
         depth_std: float = 0.03,
         channels_last: bool = True,
+        refine_width: int = 0,
     ) -> None:
         super().__init__()
         self.channels_last = bool(channels_last)
@@ -156,6 +174,10 @@ class SuctionNet(nn.Module):
             nn.ReLU(inplace=True),
             nn.Conv2d(2 * channels, 1, kernel_size=1),
         )
+        if int(refine_width) < 0:
+            raise ValueError(f"refine_width must be >= 0 (0: no refinement), got {refine_width}.")
+        self.refine_width = int(refine_width)
+        self.refine = _refinement(self.refine_width) if self.refine_width else None
         self.register_buffer("color_mean", torch.tensor(_IMAGENET_MEAN).view(3, 1, 1))
         self.register_buffer("color_std", torch.tensor(_IMAGENET_STD).view(3, 1, 1))
         self.depth_mean = float(depth_mean)
@@ -213,6 +235,7 @@ class SuctionNet(nn.Module):
         color = color_heightmap.reshape(-1, *color_heightmap.shape[-3:])
         depth = depth_heightmap.reshape(-1, *depth_heightmap.shape[-3:])
         color, depth = self._normalise(color, depth)
+        full_depth = depth[:, :1]
         if self.zoom != 1.0:
             color = F.interpolate(color, scale_factor=self.zoom, mode="bilinear",
                                   align_corners=False)
@@ -225,4 +248,7 @@ class SuctionNet(nn.Module):
         feats = torch.cat([self.color_trunk(color), self.depth_trunk(depth)], dim=1)
         q = self.head(feats).float()  # the Q map and the TD target stay float32
         q = F.interpolate(q, size=self.heightmap_size, mode="bilinear", align_corners=False)
+        if self.refine is not None:
+            x = self._to_compute(torch.cat([q, full_depth], dim=1), dtype)
+            q = q + self.refine(x).float()
         return q.reshape(*batch_shape, 1, *self.heightmap_size)

@@ -128,3 +128,48 @@ def test_make_q_actor_rejects_onehot():
 
     with pytest.raises(ValueError, match="Categorical"):
         make_q_actor(SuctionNet("lite", heightmap_size=16), action_spec=OneHot(256))
+
+
+def _square_tops(n, size, g):
+    """Square tops of 7-11 pixels and the target a 13 mm-rim cup would earn on them: 1 at
+    least two pixels inside the top, 0 nearer its edge and off it."""
+    depth, target = torch.zeros(n, 1, size, size), torch.zeros(n, 1, size, size)
+    for k in range(n):
+        w = int(torch.randint(7, 12, (1,), generator=g))
+        i, j = torch.randint(2, size - w - 2, (2,), generator=g).tolist()
+        depth[k, 0, i:i + w, j:j + w] = 0.04
+        target[k, 0, i + 2:i + w - 2, j + 2:j + w - 2] = 1.0
+    return torch.full((n, 3, size, size), 128, dtype=torch.uint8), depth, target
+
+
+def test_refinement_starts_as_the_coarse_map_and_learns_pixel_sharp_edges():
+    torch.manual_seed(0)
+    coarse = SuctionNet("lite", heightmap_size=32, lite_width=4, lite_stride=4).eval()
+    torch.manual_seed(0)
+    refined = SuctionNet("lite", heightmap_size=32, lite_width=4, lite_stride=4,
+                         refine_width=8).eval()
+    obs = _obs((3,), 32)
+    torch.testing.assert_close(refined(*obs), coarse(*obs))  # zero residual at the start
+    with pytest.raises(ValueError, match="refine_width"):
+        SuctionNet("lite", heightmap_size=32, refine_width=-1)
+
+    def fit(net):  # the same data and optimiser for both nets
+        net.train()
+        opt, g = torch.optim.Adam(net.parameters(), lr=3e-3), torch.Generator().manual_seed(0)
+        for _ in range(150):
+            c, d, y = _square_tops(8, 32, g)
+            loss = ((net(c, d) - y) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        net.eval()
+        c, d, y = _square_tops(32, 32, torch.Generator().manual_seed(1))
+        with torch.no_grad():
+            q = net(c, d)
+        return float(((q - y) ** 2).mean()), float((q[y == 1] < 0.5).float().mean())
+
+    coarse_loss, coarse_missed = fit(coarse)
+    refined_loss, refined_missed = fit(refined)
+    # a stride-4 map cannot drop within two pixels of an edge and stay high inside
+    assert refined_loss < 0.25 * coarse_loss
+    assert refined_missed < 0.05 < coarse_missed

@@ -38,7 +38,7 @@ from csar_torchrl.envs.real.hardware_backend import HardwareBackend
 from csar_torchrl.envs.real.interfaces import HardwareSet, HardwareSource
 from csar_torchrl.envs.real.interfaces import RobotFaultError as RobotFaultError
 from csar_torchrl.envs.real.safety_limits import SafetyLimits
-from csar_torchrl.envs.rewards import RewardFn
+from csar_torchrl.envs.rewards import RewardFn, make_reward, reward_measure
 from csar_torchrl.envs.sim_env import DEFAULT_WORKSPACE_CENTER, PAPER_WORKSPACE_SIZE
 from csar_torchrl.envs.suction_env import SuctionPickEnv
 
@@ -151,6 +151,11 @@ class RealUR5Env(SuctionPickEnv):
             fixes = "; ".join(f"{k}= is now {_MOVED[k]}" if k in _MOVED else f"{k}= is unknown"
                               for k in moved)
             raise TypeError(f"RealUR5Env: {fixes} (csar_torchrl.envs.real.backend_options).")
+        if reward_measure(make_reward(reward)) == "clearance":
+            raise ValueError(
+                "reward='clearance' pays a pick by the rim's play on the top, which only a "
+                "simulator knows; a real robot (simulated hardware too) reports success only. "
+                "Use reward='binary' (the default).")
         reset = as_options(ResetOptions, reset)
         workspace = Workspace.for_heightmap(
             workspace_center, heightmap_size=heightmap_size, resolution=heightmap_resolution,

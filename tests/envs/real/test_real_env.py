@@ -88,7 +88,8 @@ def test_fast_env_picks_binary_reward_and_is_quick():
         nxt = out["next"]
         assert float(nxt["reward"]) in (0.0, 2000.0)
         assert float(nxt["reward"]) == 2000.0 * bool(nxt["suction_success"])
-        assert env.last_outcome.distance is None  # no ground truth reaches the env
+        # no ground truth reaches the env
+        assert env.last_outcome.distance is None and env.last_outcome.clearance is None
         assert torch.isfinite(nxt["depth_heightmap"]).all()
         successes += bool(nxt["suction_success"])
         td = nxt
@@ -97,6 +98,8 @@ def test_fast_env_picks_binary_reward_and_is_quick():
     assert int(td["object_count"]) == 5 - successes
     assert per_pick < 0.5, per_pick  # target < 0.2 s; loose bound on a shared CPU
     env.close()
+    with pytest.raises(ValueError, match="only a simulator knows"):
+        RealUR5Env.fast(reward="clearance")  # refused before any hardware is built
 
 
 def test_robot_reset_puts_objects_back():
