@@ -15,6 +15,8 @@
     python benchmarks/bench_frozen_eval.py unseen --run runs/bench_frozen_eval/seed0-default ...
     # per object kind: is each policy's best pixel on each object sealable (ground truth)?
     python benchmarks/bench_frozen_eval.py kinds --run runs/bench_frozen_eval/seed0-default --start
+    # where each greedy pick lands on a cell (ground truth): kind, rim play, pixels to a seal
+    python benchmarks/bench_frozen_eval.py misses --run runs/bench_frozen_eval/seed0-default
     # another reality gap: its runs (real cells only) and its baselines
     python benchmarks/bench_frozen_eval.py train --seed 0 --robots real --policies real \
         --override env.real.reality_gap=2 --variant gap_2
@@ -407,6 +409,81 @@ def diagnose(args) -> None:
         "results": res, "machine": machine_info()})
 
 
+def misses(args) -> None:
+    """Where the frozen greedy picks on one cell land, from ground truth, per object kind.
+
+    Each pick of the held-out scenes (as ``evaluate_policy`` picks them) gets the object kind
+    under its pixel, the rim's play there (``PyBulletWorld.top_edge_distance`` minus the
+    cell's rim radius: negative when the rim overhangs an edge), the best play that object
+    offers, and the distance in pixels to the nearest cell the cell's cup seals on, on that
+    object; and whether it repeats a failed pixel of an unchanged scene.
+    """
+    from csar_torchrl.experiments.frozen_eval import make_eval_env
+    from csar_torchrl.modules import DepthHeuristicPolicy
+    from csar_torchrl.training.evaluate import GroundTruthOracle, _act, heldout_scene_seeds
+
+    runs, cfg = _finished_runs(args.run)
+    policies = {f"csar real (frozen), {r.name}": load_policy(r, "real") for r in runs}
+    policies["heuristic"] = DepthHeuristicPolicy()
+    out: dict[str, dict] = {}
+    for name, pol in policies.items():
+        env = make_eval_env(cfg, args.robot, args.object_set)
+        truth = GroundTruthOracle(env)
+        world, ws, rim = truth._world, env.workspace, truth._seal.rim_radius
+        w = ws.shape[1]
+        picks = []
+        for seed in heldout_scene_seeds(CELLS["num_scenes"]):
+            env.set_seed(seed)
+            td, failed = env.reset(), set()
+            for _ in range(CELLS["picks_per_scene"]):
+                td = _act(pol, td)
+                action = int(td["action"])
+                i, j = divmod(action, w)
+                tops, sealable = truth.object_tops(), truth.sealable()
+                body = next((b for b, (_, m) in tops.items() if m[i, j]), None)
+                pick = {"retry": action in failed, "kind": None}
+                if body is not None:
+                    kind, mask = tops[body]
+                    ii, jj = np.nonzero(mask)
+                    play = world.top_edge_distance(body, ws.pixel_to_world(ii, jj)[:, :2]) - rim
+                    here = play[(ii == i) & (jj == j)]
+                    si, sj = np.nonzero(sealable & mask)
+                    pick.update(kind=kind, play_mm=float(here[0]) * 1e3,
+                                best_play_mm=float(play.max()) * 1e3,
+                                px_to_sealable=float(np.hypot(si - i, sj - j).min())
+                                if len(si) else None)
+                step, td = env.step_and_maybe_reset(td)
+                pick["success"] = bool(step["next", "suction_success"].reshape(-1)[0])
+                if pick["success"] or bool(step["next", "done"].reshape(-1)[0]):
+                    failed.clear()
+                else:
+                    failed.add(action)
+                picks.append(pick)
+        env.close()
+        by_kind = {}
+        for kind in sorted({str(p["kind"]) for p in picks}):
+            ps = [p for p in picks if str(p["kind"]) == kind]
+            fails = [p for p in ps if not p["success"]]
+            near = [p for p in fails if p.get("px_to_sealable") is not None
+                    and p["px_to_sealable"] <= 1.0]
+            by_kind[kind] = {
+                "picks": len(ps), "failures": len(fails),
+                "failures_repeated": sum(p["retry"] for p in fails),
+                "failures_within_1px_of_sealable": len(near),
+                "success_play_mm_mean": float(np.mean([p["play_mm"] for p in ps
+                                                       if p["success"] and "play_mm" in p]
+                                                      or [np.nan])),
+                "failure_play_mm": [round(p["play_mm"], 1) for p in fails if "play_mm" in p]}
+            print(name, kind, by_kind[kind])
+        out[name] = {"success": float(np.mean([p["success"] for p in picks])),
+                     "by_kind": by_kind, "picks": picks}
+    write_json(PARTS / f"misses-{args.robot}-{args.object_set}{args.tag}.json", {
+        "command": "python benchmarks/bench_frozen_eval.py misses " + " ".join(
+            f"--run {r}" for r in args.run) + f" --robot {args.robot} --object-set "
+        f"{args.object_set}" + (f" --tag={args.tag}" if args.tag else ""),
+        "results": out, "machine": machine_info()})
+
+
 def reset_count(args) -> None:
     """8 cells x 4 episodes: 5 picks at the true object centres, then the robot's reset."""
     from csar_torchrl.envs.heightmap import Workspace
@@ -655,6 +732,11 @@ def main() -> None:
     k.add_argument("--scenes", type=int, default=12)
     k.add_argument("--tag", default="", help="suffix of the part file")
     k.add_argument("--start", action="store_true", help="also the runs' pre-trained start")
+    ms = sub.add_parser("misses")
+    ms.add_argument("--run", action="append", required=True)
+    ms.add_argument("--robot", default="real", help="the cell's env kind")
+    ms.add_argument("--object-set", default="novel")
+    ms.add_argument("--tag", default="", help="suffix of the part file")
     sub.add_parser("reset")
     sub.add_parser("report")
     args = p.parse_args()
@@ -662,7 +744,7 @@ def main() -> None:
     {"baselines": baselines, "train": train_run, "diagnose": diagnose,
      "reset": reset_count, "report": report, "memory": memory, "unseen": unseen,
      "bottleneck": bottleneck, "d4": d4, "start": start, "kinds": kinds,
-     "gap-parts": gap_parts, "qfilter": qfilter}[args.cmd](args)
+     "gap-parts": gap_parts, "qfilter": qfilter, "misses": misses}[args.cmd](args)
 
 
 if __name__ == "__main__":
