@@ -203,8 +203,8 @@ def memory(args) -> None:
     policies.update(make_baselines(("heuristic",)))
     cells = dict(CELLS, robots=tuple(args.robots.split(",")))
     res = evaluate_cells(policies, cfg, avoid_failed_radius=args.radius, progress=print, **cells)
-    _save_part(f"memory-r{args.radius}{args.tag}.json",
-               f"memory --radius {args.radius} " + " ".join(f"--run {r}" for r in args.run), res,
+    _save_part(f"memory-r{args.radius:g}{args.tag}.json",
+               f"memory --radius {args.radius:g} " + " ".join(f"--run {r}" for r in args.run), res,
                avoid_failed_radius=args.radius)
 
 
@@ -696,7 +696,7 @@ def main() -> None:
     d.add_argument("--run", required=True)
     m = sub.add_parser("memory")
     m.add_argument("--run", action="append", required=True)
-    m.add_argument("--radius", type=int, default=2)
+    m.add_argument("--radius", type=float, default=2)
     m.add_argument("--robots", default="real")
     m.add_argument("--tag", default="", help="suffix of the part file (several run sets)")
     gp = sub.add_parser("gap-parts")

@@ -50,7 +50,7 @@ def main(cfg: DictConfig) -> None:
                          object_sets=list(cfg.object_sets), num_scenes=int(cfg.num_scenes),
                          picks_per_scene=int(cfg.picks_per_scene),
                          seed_stream=int(cfg.seed_stream),
-                         avoid_failed_radius=int(cfg.avoid_failed_radius), progress=print)
+                         avoid_failed_radius=float(cfg.avoid_failed_radius), progress=print)
     table = format_table(res)
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.md").write_text(table + "\n")

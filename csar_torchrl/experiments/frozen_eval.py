@@ -168,7 +168,7 @@ def evaluate_cells(
     picks_per_scene: int = 5,
     seed_stream: int = 0,
     ground_truth: bool = False,
-    avoid_failed_radius: int = 0,
+    avoid_failed_radius: float = 0,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """Every policy on every cell ``(robot, object_set)``, on the same held-out scenes.

@@ -193,7 +193,7 @@ def evaluate_policy(
     picks_per_scene: int = 5,
     seed_stream: int = 0,
     ground_truth: bool = False,
-    avoid_failed_radius: int = 0,
+    avoid_failed_radius: float = 0,
 ) -> EvalResult:
     """Frozen greedy picks of ``policy`` on held-out scenes of ``env``.
 
@@ -214,8 +214,9 @@ def evaluate_policy(
             failure, a protective stop, a heightmap error)).
         avoid_failed_radius: deployment-time failure memory (0: off, the plain greedy
             policy). With ``r > 0``, while the scene is unchanged since a failed pick the policy's
-            ``"action_value"`` map is masked within ``r`` cells of every failed pixel and the
-            argmax of the rest is picked (a success or a new episode clears the memory). Only
+            ``"action_value"`` map is masked within ``r`` cells of every failed pixel (``0.5``:
+            the failed pixels alone; ``1``: and their 4 neighbours) and the argmax of the rest
+            is picked (a success or a new episode clears the memory). Only
             policies that write ``"action_value"`` (Q actors, agents, the depth heuristic) are
             affected; a retry can then only happen outside the discs.
 
@@ -282,7 +283,7 @@ def evaluate_policy(
     return result
 
 
-def _avoid(td: TensorDictBase, failed: set[int], width: int, radius: int) -> None:
+def _avoid(td: TensorDictBase, failed: set[int], width: int, radius: float) -> None:
     """Re-picks the argmax of ``"action_value"`` outside discs around the failed pixels."""
     if "action_value" not in td.keys():
         return

@@ -289,6 +289,14 @@ def test_failure_memory_never_repicks_near_a_failed_pixel_until_the_scene_change
         for r in picks:
             assert all((r.pixel[0] - i) ** 2 + (r.pixel[1] - j) ** 2 > 4 for i, j in failed)
             failed = [] if r.success else failed + [r.pixel]
+    # r = 0.5 bans the failed pixel alone: the next greedy pick is its best neighbour
+    res = evaluate_policy(_Ramp(), env, num_scenes=4, picks_per_scene=5,
+                          avoid_failed_radius=0.5)
+    first_fails = [r for r in res.records if r.pick == 0 and not r.success]
+    assert first_fails and res.summary()["retries"] == 0
+    for r in first_fails:
+        nxt = next(x for x in res.records if x.scene == r.scene and x.pick == 1)
+        assert nxt.pixel in ((0, 1), (1, 0))
     # the heuristic writes its scores, so the memory applies to it too
     td = DepthHeuristicPolicy()(TensorDict(depth_heightmap=torch.zeros(1, 8, 8)))
     assert td["action_value"].shape == (64,) and int(td["action"]) == 4 * 8 + 4

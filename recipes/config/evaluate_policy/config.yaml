@@ -9,7 +9,7 @@ robot: real               # whose agent: real | sim0 | ...
 step: null                # null: final.pt; else checkpoints/step_<step>/ (if still kept)
 averaged: null            # null: the averaged network where the run kept one; false: last weights
 d4_average: false         # average the Q-map over the heightmap's 8 flips / quarter turns
-avoid_failed_radius: 0    # failure memory at deployment, cells (0: plain greedy; all policies)
+avoid_failed_radius: 0    # failure memory at deployment, cells (0: plain greedy; 0.5: the failed pixel alone)
 cells: [sim, real]        # env kinds: the run's env.sim / env.real
 object_sets: [cubes, cylinders, novel]
 baselines: [random, heuristic, oracle]
