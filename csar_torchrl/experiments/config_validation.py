@@ -162,6 +162,7 @@ def _csar_schema() -> dict[str, Any]:
         "pretrain.seed": Int(0),
         "pretrain.agent": agent_kwargs(),
         "pretrain.env_sim": Kwargs(rules=_ENV_RULES),
+        "pretrain.net": Kwargs(rules=_NET_RULES, target="csar_torchrl.modules.SuctionNet"),
         "pretrain.cache_dir": Str(),
         "metrics.window": Int(1, doc="attempts in the windowed success"),
         "metrics.threshold": Float(**_FRACTION, doc="steps-to-threshold level"),

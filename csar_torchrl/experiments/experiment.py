@@ -316,6 +316,9 @@ def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
     # on hardware without native bf16) keeps the cache keys written before agent.precision
     if resolve_precision(agent.pop("precision", "fp32"), cfg.get("device", "cpu")) == "bf16":
         agent["precision"] = "bf16"
+    net = _plain(cfg.net)
+    if not net.get("refine_width", 0):  # off: the caches from before the option
+        net.pop("refine_width", None)
     parts: dict[str, Any] = {}
     if _plain(cfg.env.sim).get("reward", "graded") == "graded":
         # the sim's graded reward measures mu to the nearest flat-top centre (it was once
@@ -324,7 +327,7 @@ def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
     return {
         **parts,
         "env": _plain(cfg.env.sim),
-        "net": _plain(cfg.net),
+        "net": net,
         "agent": agent,
         "seed": int(cfg.pretrain.seed),
         "window": int(cfg.metrics.window),
@@ -335,14 +338,19 @@ def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
 
 def _pretraining_config(cfg: DictConfig) -> DictConfig:
     """``cfg`` with ``pretrain.env_sim`` merged into ``env.sim`` (a pre-training on other
-    scenes than the sim agents' CSAR phase); ``cfg`` itself when there is none."""
-    overrides = _plain(cfg.pretrain.get("env_sim") or {})
-    if not overrides:
+    scenes than the sim agents' CSAR phase) and ``pretrain.net`` into ``net`` (a start
+    without the parts the CSAR net adds, e.g. ``refine_width: 0``); ``cfg`` itself when there
+    is neither."""
+    env_overrides = _plain(cfg.pretrain.get("env_sim") or {})
+    net_overrides = _plain(cfg.pretrain.get("net") or {})
+    if not env_overrides and not net_overrides:
         return cfg
     merged = OmegaConf.merge(cfg, {})
     with open_dict(merged):
-        for key, value in overrides.items():
+        for key, value in env_overrides.items():
             merged.env.sim[key] = value
+        for key, value in net_overrides.items():
+            merged.net[key] = value
     return merged
 
 

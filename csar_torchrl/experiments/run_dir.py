@@ -60,6 +60,7 @@ RESUME_ADDED_DEFAULTS = {
     "agent.dense_reward_weight": 0.0,
     "real_agent": {},
     "pretrain.env_sim": {},
+    "pretrain.net": {},
 }
 
 

@@ -146,5 +146,20 @@ def load_pretrained(agent: Any, state: Mapping[str, Any]) -> None:
     fine-tuning phase is a new training run); the copy is in place, so a ``ConsensusMixer`` built
     before or after still sees the agent's tensors.
     """
-    agent.net.load_state_dict(state["net"])
-    agent.loss_module.load_state_dict(state["loss"])
+    _load_grown(agent.net, state["net"])
+    _load_grown(agent.loss_module, state["loss"])
+
+
+def _load_grown(module: Any, state: Mapping[str, Any]) -> None:
+    """``module.load_state_dict(state)``, where ``module`` may also hold a
+    :class:`~csar_torchrl.modules.SuctionNet` refinement the start lacks (a start pre-trained
+    with ``refine_width=0``): those parameters keep their initial values, whose residual is
+    zero, so the loaded net computes the start's Q map. Any other difference is an error."""
+    missing, unexpected = module.load_state_dict(state, strict=False)
+    grown = [k for k in missing if ".refine." in f".{k}"]
+    if unexpected or len(grown) != len(missing):
+        others = [k for k in missing if k not in grown]
+        raise RuntimeError(
+            f"the pre-trained state does not fit this agent's network: missing "
+            f"{others[:3]}, unexpected {list(unexpected)[:3]}; pre-train with the same net "
+            "config (only a SuctionNet refinement may be added after pre-training).")

@@ -325,3 +325,46 @@ def test_dense_reward_config_keys_and_pretraining_cache_key():
     assert not isinstance(plain.loss_module, DenseRewardDQNLoss)
     with pytest.raises(ValueError, match="dense_reward_weight"):
         _agent(fake_suction_env(H), dense_reward_weight=float("nan"))
+
+
+def test_a_refinement_grows_on_a_start_pretrained_without_one():
+    """``pretrain.net: {refine_width: 0}``: the default's cached start, loaded into a CSAR net
+    with a refinement, computes the start's Q map; any other mismatch is refused."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from csar_torchrl.experiments.experiment import _pretrain_parts, _pretraining_config
+    from csar_torchrl.training import load_pretrained
+
+    env = fake_suction_env(H)
+    try:
+        torch.manual_seed(0)
+        start = _agent(env)
+        td = env.reset()
+        _play(start, env, td, 3)
+        state = {"net": start.net.state_dict(), "loss": start.loss_module.state_dict()}
+        net = SuctionNet("lite", heightmap_size=H, lite_width=4, lite_stride=2, refine_width=4)
+        grown = PixelDQNAgent(net, action_spec=env.action_spec, batch_size=4)
+        load_pretrained(grown, state)
+        start.net.eval()
+        grown.net.eval()
+        obs = env.reset()
+        with torch.no_grad():
+            torch.testing.assert_close(grown.net(obs["color_heightmap"], obs["depth_heightmap"]),
+                                       start.net(obs["color_heightmap"], obs["depth_heightmap"]))
+        refined = {"net": grown.net.state_dict(), "loss": grown.loss_module.state_dict()}
+        with pytest.raises(RuntimeError, match="does not fit"):  # a refinement cannot shrink
+            load_pretrained(start, refined)
+        with pytest.raises(RuntimeError, match="size mismatch"):
+            load_pretrained(_agent(env, width=8), state)
+    finally:
+        env.close()
+    cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "recipes" / "config" / "csar"
+                         / "config.yaml")
+    assert not cfg.pretrain.net and "refine_width" not in cfg.net
+    on = OmegaConf.merge(cfg, {"net": {"refine_width": 16}})
+    assert _pretrain_parts(on) != _pretrain_parts(cfg)
+    grow = OmegaConf.merge(on, {"pretrain": {"net": {"refine_width": 0}}})
+    assert _pretraining_config(grow).net.refine_width == 0 and grow.net.refine_width == 16
+    assert _pretrain_parts(_pretraining_config(grow)) == _pretrain_parts(cfg)  # the same cache

@@ -80,6 +80,8 @@ pretrain:
   agent:                  # agent overrides during pre-training
     replay_capacity: 1500
   env_sim: {}             # env.sim overrides during pre-training (e.g. other scenes than CSAR's)
+  net: {}                 # net overrides during pre-training, e.g. {refine_width: 0}: a CSAR
+                          # net with a refinement grown on a start without one
   cache_dir: runs/pretrained
 
 metrics:
