@@ -319,6 +319,9 @@ def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
     net = _plain(cfg.net)
     if not net.get("refine_width", 0):  # off: the caches from before the option
         net.pop("refine_width", None)
+    env = _plain(cfg.env.sim)
+    if not env.get("reward_map", False):  # the sim's privileged map, off
+        env.pop("reward_map", None)
     parts: dict[str, Any] = {}
     if _plain(cfg.env.sim).get("reward", "graded") == "graded":
         # the sim's graded reward measures mu to the nearest flat-top centre (it was once
@@ -326,7 +329,7 @@ def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
         parts["graded_mu"] = "top_centres"
     return {
         **parts,
-        "env": _plain(cfg.env.sim),
+        "env": env,
         "net": net,
         "agent": agent,
         "seed": int(cfg.pretrain.seed),

@@ -368,3 +368,9 @@ def test_a_refinement_grows_on_a_start_pretrained_without_one():
     grow = OmegaConf.merge(on, {"pretrain": {"net": {"refine_width": 0}}})
     assert _pretraining_config(grow).net.refine_width == 0 and grow.net.refine_width == 16
     assert _pretrain_parts(_pretraining_config(grow)) == _pretrain_parts(cfg)  # the same cache
+    # dense labels for CSAR's sims only: the pre-training turns the map and the loss off
+    dense = OmegaConf.merge(grow, {"env": {"sim": {"reward_map": True}},
+                                   "agent": {"dense_reward_weight": 1.0},
+                                   "pretrain": {"env_sim": {"reward_map": False},
+                                                "agent": {"dense_reward_weight": 0.0}}})
+    assert _pretrain_parts(_pretraining_config(dense)) == _pretrain_parts(cfg)
