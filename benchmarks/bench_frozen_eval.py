@@ -62,6 +62,7 @@ from frozen_eval_studies import (  # noqa: E402  (a sibling module of this scrip
     format_exploration,
     format_gap_parts,
     format_gap_sweep,
+    format_misses,
     format_self_weight,
     gap_parts_study,
     over_seeds,
@@ -579,6 +580,7 @@ def report(args) -> None:
     reset = parts.pop("reset", None)  # counts, not a policy table
     unseen_parts = {k: parts.pop(k) for k in list(parts) if k.startswith("unseen")}
     diagnoses = {k: parts.pop(k) for k in list(parts) if k.startswith("diagnose-")}
+    misses_parts = {k: parts.pop(k) for k in list(parts) if k.startswith("misses-")}
     by_kind = {pol: row for k in [k for k in parts if k.startswith("kinds")]
                for pol, row in parts.pop(k)["results"].items()}
     table: dict[str, dict] = {}
@@ -647,6 +649,9 @@ def report(args) -> None:
     if gap_parts:
         md += ("\n\nThe real cell with one component of its reality gap switched off (frozen "
                "agents of finished runs, no retraining):\n\n" + format_gap_parts(gap_parts))
+    if misses_parts:
+        md += ("\n\nWhere the greedy picks land (ground truth, per object kind):\n\n"
+               + format_misses(misses_parts))
     if unseen_table:
         md += "\n\nShapes no agent trained on (crosses, T-shapes):\n\n" + format_table(unseen_table)
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -655,6 +660,8 @@ def report(args) -> None:
         "commands": {k: v.get("command") for k, v in parts.items()}, "table": table,
         "over_seeds": seeds_summary, "paired_vs_default": paired, "reset_from_bin": reset,
         "failure_diagnosis": diagnoses, "unseen_shapes": unseen_table,
+        "misses": {k: {pol: {kk: vv for kk, vv in r.items() if kk != "picks"}
+                       for pol, r in v["results"].items()} for k, v in misses_parts.items()},
         "reality_gap_sweep": sweep, "self_weight_study": self_weight,
         "exploration_study": exploration,
         "gap_parts": gap_parts,

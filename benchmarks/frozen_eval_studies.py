@@ -59,6 +59,12 @@ EXPLORATION_ROWS = (
      "then holds kinds it picked, in other scenes)", "default"),
     ("clearance", "sims and pre-training paid by the rim's play on the top (reward=clearance)",
      "start-0.5-clearance"),
+    ("refine16", "a full-resolution Q-map refinement (net.refine_width=16), pre-training too",
+     "start-0.5-refine16"),
+    ("refine16_grow", "refine16 grown on the default's start (pretrain.net.refine_width=0)",
+     "default"),
+    ("dense1_refine16_grow", "refine16_grow, and dense ground-truth labels for CSAR's sims",
+     "default"),
 )
 EXPLORATION_CELLS = ("real/novel", "sim/cubes", "sim/cylinders", "sim/novel")
 
@@ -384,4 +390,20 @@ def format_gap_parts(rows: dict) -> str:
         cells = [f"{row['runs'][r]:.2f}" if r in row["runs"] else "—" for r in runs]
         lines.append(f"| {name} | " + " | ".join(cells)
                      + f" | {row['mean']:.2f} | {row['heuristic']:.2f} |")
+    return "\n".join(lines)
+
+
+def format_misses(parts: dict) -> str:
+    """``misses`` parts as one markdown table: per policy and object kind, the picks, the
+    failures, how many repeat a failed pixel, how many lie within one pixel of a cell the cup
+    seals on (that object), and the mean rim play (mm) of the successful picks."""
+    lines = ["| cell | policy | kind | picks | failures | repeats | within 1 px of a seal | "
+             "play of the successes (mm) |", "|---" * 8 + "|"]
+    for key, part in sorted(parts.items()):
+        cell = key.removeprefix("misses-").split("-default")[0]
+        for pol, res in part["results"].items():
+            for kind, k in res["by_kind"].items():
+                lines.append(f"| {cell} | {pol} | {kind} | {k['picks']} | {k['failures']} | "
+                             f"{k['failures_repeated']} | {k['failures_within_1px_of_sealable']} "
+                             f"| {k['success_play_mm_mean']:.1f} |")
     return "\n".join(lines)
