@@ -60,11 +60,15 @@ def _lite_trunk(width: int, stride: int) -> nn.Sequential:
 
 def _refinement(width: int) -> nn.Sequential:
     """Three 3x3 conv layers over (Q map, depth) at full resolution -> a residual Q map; the
-    last (1x1) layer is zero, so the refinement starts as the identity."""
-    layers: list[nn.Module] = []
-    for cin in (2, width, width):
-        layers += _conv_bn_relu(cin, width, 1)
-    out = nn.Conv2d(width, 1, kernel_size=1)
+    last (1x1) layer is zero, so the refinement starts as the identity. Its initial weights
+    come from a fixed seed (the global RNG is left as it was): agents that grow one on a
+    shared pre-trained start all start equal, as consensus assumes."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        layers: list[nn.Module] = []
+        for cin in (2, width, width):
+            layers += _conv_bn_relu(cin, width, 1)
+        out = nn.Conv2d(width, 1, kernel_size=1)
     nn.init.zeros_(out.weight)
     nn.init.zeros_(out.bias)
     return nn.Sequential(*layers, out)
@@ -102,7 +106,8 @@ class SuctionNet(nn.Module):
             3x3 conv layers over the upsampled Q map and the depth heightmap (a 7-pixel
             receptive field) add a residual to the map, so that its value can change within
             one heightmap pixel of a top's edge, which the trunks' ``stride`` cannot. Its last
-            layer starts at zero: a new net's Q map is the coarse one.
+            layer starts at zero (a new net's Q map is the coarse one), the others from a fixed
+            seed (every net's refinement starts equal).
 
     The trunks compute in the dtype of the weights: float32 for the net itself (bf16 under
     ``torch.autocast``), bfloat16 for a bf16 :class:`~csar_torchrl.modules.InferenceCopy`.

@@ -172,9 +172,12 @@ def test_load_policy_deploys_the_greedy_agent_and_the_cells_smoke(tmp_path):
     env = SimUR5Env(**SIM32)
     try:
         td = env.reset()
-        a_agent = agent.act(td.clone(), explore=False)["action"]
-        a_actor = actor(td.clone())["action"]
-        assert int(a_agent) == int(a_actor)
+        greedy = agent.act(td.clone(), explore=False)
+        a_actor = int(actor(td.clone())["action"])
+        # the same greedy pick up to exact ties of the map (the agent acts through its
+        # BatchNorm-folded copy: ~1e-8 apart)
+        q = greedy["action_value"].flatten()
+        assert int(greedy["action"]) == a_actor or float(q[a_actor]) >= float(q.max()) - 1e-6
     finally:
         env.close()
     with pytest.raises(ValueError, match="no 'sim0'"):
@@ -392,6 +395,7 @@ def test_pretrain_env_sim_overrides_the_pretraining_scenes_alone(tmp_path):
 
     cfg = compose_csar_config(CSAR_CONFIG, preset="smoke")
     OmegaConf.set_struct(cfg, True)  # as hydra hands it over
+    cfg.pretrain.net = {}
     assert _pretraining_config(cfg) is cfg  # none: the cache keys stay what they were
     cfg.pretrain.env_sim = {"object_set": "cubes+stepped", "footprint_scale": [1.0, 1.5]}
     pre = _pretraining_config(cfg)
