@@ -65,6 +65,8 @@ EXPLORATION_ROWS = (
      "default"),
     ("dense1_refine16_grow", "refine16_grow, and dense ground-truth labels for CSAR's sims",
      "default"),
+    ("refined_default", "refine16_grow with the refinement's initial weights from a fixed seed "
+     "(equal in every agent)", "default"),
 )
 EXPLORATION_CELLS = ("real/novel", "sim/cubes", "sim/cylinders", "sim/novel")
 

@@ -62,7 +62,7 @@ RESUME_ADDED_DEFAULTS = {
     "pretrain.env_sim": {},
     "pretrain.net": {},
     "pretrain.net.refine_width": 0,
-    "net.refine_width": 0,  # the default is 16 now: an older run resumes with net.refine_width=0
+    "net.refine_width": 0,
 }
 
 

@@ -147,7 +147,7 @@ def test_resume_accepts_an_option_added_since_at_the_value_that_changes_nothing(
     with pytest.raises(ConfigChangedError, match="agent.dense_reward_weight: \\(absent\\)"):
         write_run_config(tmp_path, {**new, "agent": {"lr": 0.001, "dense_reward_weight": 1.0}},
                          resume=True)
-    # the refinement is on by default now: a run from before resumes without it, not with it
+    # a run from before the refinement resumes without one, not with one
     grown = {**new, "pretrain": {"net": {"refine_width": 0}}}
     write_run_config(tmp_path, {**grown, "net": {"refine_width": 0}}, resume=True)
     with pytest.raises(ConfigChangedError, match="net.refine_width: \\(absent\\)"):

@@ -77,11 +77,8 @@ def test_switch_to_csar_at_pretrain_threshold(tmp_path):
     assert not (cache / "level_0.70.pt").exists()  # never trained past the requested level
     # and CSAR starts every agent (2 sim + real) from exactly that model
     state = load_checkpoint(cache / "level_0.50.pt")["agent"]
-    # the CSAR agents grow a Q-map refinement on it (net.refine_width): its parameters start
-    # where a fresh one's do
-    net = SuctionNet("lite", heightmap_size=32, refine_width=cfg.net.refine_width)
-    missing, unexpected = net.load_state_dict(state["net"], strict=False)
-    assert not unexpected and missing and all(k.startswith("refine.") for k in missing)
+    net = SuctionNet("lite", heightmap_size=32)
+    net.load_state_dict(state["net"])
     net_sum = float(sum(p.detach().double().sum() for p in net.parameters()))
     assert summary["param_checksum"] == pytest.approx([net_sum] * 3, rel=1e-9)
     # a second request is served from the cache (no new pre-training steps)

@@ -362,16 +362,13 @@ def test_a_refinement_grows_on_a_start_pretrained_without_one():
         env.close()
     cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "recipes" / "config" / "csar"
                          / "config.yaml")
-    # the default grows a refinement on a start pre-trained without one
-    assert cfg.net.refine_width == 16 and cfg.pretrain.net.refine_width == 0
-    old = OmegaConf.create(OmegaConf.to_container(cfg))
-    del old.net["refine_width"]
-    old.pretrain.net = {}
-    assert _pretrain_parts(_pretraining_config(cfg)) == _pretrain_parts(old)  # the same cache
-    assert _pretraining_config(cfg).net.refine_width == 0 and cfg.net.refine_width == 16
-    both = OmegaConf.merge(cfg, {"pretrain": {"net": {"refine_width": 16}}})
-    assert _pretrain_parts(_pretraining_config(both)) != _pretrain_parts(old)
-    grow = cfg
+    assert not cfg.pretrain.net and "refine_width" not in cfg.net  # off by default
+    old = cfg
+    on = OmegaConf.merge(cfg, {"net": {"refine_width": 16}})
+    assert _pretrain_parts(on) != _pretrain_parts(cfg)  # pre-trained with it: another cache
+    grow = OmegaConf.merge(on, {"pretrain": {"net": {"refine_width": 0}}})
+    assert _pretraining_config(grow).net.refine_width == 0 and grow.net.refine_width == 16
+    assert _pretrain_parts(_pretraining_config(grow)) == _pretrain_parts(cfg)  # the same cache
     # dense labels for CSAR's sims only: the pre-training turns the map and the loss off
     dense = OmegaConf.merge(grow, {"env": {"sim": {"reward_map": True}},
                                    "agent": {"dense_reward_weight": 1.0},

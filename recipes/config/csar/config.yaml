@@ -37,8 +37,6 @@ net:
   variant: lite
   heightmap_size: 64
   lite_stride: 2          # Q-map cell 14 mm at 64x64 (stride 4: 28 mm, coarser than the 26 mm cup)
-  refine_width: 16        # full-resolution refinement of the Q map (0: off; grown on the cached
-                          # start, see pretrain.net; docs/results.md)
 
 agent:                    # PixelDQNAgent kwargs
   gamma: 0.5
@@ -82,8 +80,8 @@ pretrain:
   agent:                  # agent overrides during pre-training
     replay_capacity: 1500
   env_sim: {}             # env.sim overrides during pre-training (e.g. other scenes than CSAR's)
-  net:                    # net overrides during pre-training: the start has no refinement,
-    refine_width: 0       # CSAR grows one on it (its residual starts at zero)
+  net: {}                 # net overrides during pre-training, e.g. {refine_width: 0} with
+                          # net.refine_width=16: a Q-map refinement grown on the cached start
   cache_dir: runs/pretrained
 
 metrics:

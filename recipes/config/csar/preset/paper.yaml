@@ -8,7 +8,6 @@
 net:
   variant: paper
   heightmap_size: 224
-  refine_width: 0         # the paper's net: no full-resolution refinement
 env:
   sim:
     camera: pinhole
