@@ -20,7 +20,8 @@ play its rim leaves on the top it sealed on rather than by its distance to the t
 
 so a narrow top (a stepped block's step) is worth less than a wide one even at its centre: a
 pick that keeps 3 mm of play under the sim's 10 mm rim still seals a real 13 mm cup
-(docs/results.md, "Where the last real-novel picks go").
+(docs/results.md, "The last real-novel misses, pixel by pixel": it does not move the real
+agent).
 
 A reward callable takes ``(success, measure)``. Its ``measure`` attribute names what the
 second argument is: ``"distance"`` (the default when absent; ``PickOutcome.distance``) or
