@@ -326,6 +326,15 @@ class TopFaces:
             out[inside] = self.edge_distances[:, i[inside], j[inside]].max(axis=0)
         return out
 
+    def centres(self) -> np.ndarray:
+        """``[K, 2]`` (x, y), object frame: each face's distance-transform maximum (the mean of
+        the tied cells), the centre of the largest disc that fits on it."""
+        out = []
+        for dist in self.edge_distances:
+            i, j = np.nonzero(dist >= dist.max() - 0.5 * self.resolution)  # the tied cells
+            out.append((float(self.xs[j].mean()), float(self.xs[i].mean())))
+        return np.asarray(out, dtype=np.float64)
+
 
 def top_faces(spec: ObjectSpec, *, resolution: float = 0.0005) -> TopFaces:
     """Each flat top face of ``spec`` rasterised at ``resolution`` (parts of equal top height
@@ -410,9 +419,4 @@ def top_centres(spec: ObjectSpec, *, resolution: float = 0.0005) -> np.ndarray:
         >>> len(top_centres(stepped))   # one per step
         2
     """
-    faces = top_faces(spec, resolution=resolution)
-    out = []
-    for dist in faces.edge_distances:
-        i, j = np.nonzero(dist >= dist.max() - 0.5 * resolution)  # the tied cells
-        out.append((float(faces.xs[j].mean()), float(faces.xs[i].mean())))
-    return np.asarray(out, dtype=np.float64)
+    return top_faces(spec, resolution=resolution).centres()

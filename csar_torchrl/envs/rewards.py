@@ -40,6 +40,20 @@ __all__ = ["GradedReward", "BinaryReward", "ClearanceReward", "make_reward", "re
 RewardFn = Callable[[bool, "float | None"], float]
 
 
+def _check_bands(name: str, thresholds: Sequence[float], values: Sequence[float]) -> None:
+    if len(thresholds) != len(values):
+        raise ValueError(f"{name} needs one value per threshold, got {len(thresholds)} "
+                         f"thresholds and {len(values)} values.")
+
+
+def _first_band(reward: GradedReward | ClearanceReward, within: Callable[[float], bool]) -> float:
+    """The value of the first band whose threshold the measure is ``within``, else fallback."""
+    for threshold, value in zip(reward.thresholds, reward.values, strict=True):
+        if within(threshold):
+            return float(value)
+    return float(reward.fallback)
+
+
 @dataclass(frozen=True)
 class GradedReward:
     """``r_s * value_k`` for the first threshold ``mu <= thresholds[k]``, else ``fallback``.
@@ -61,11 +75,7 @@ class GradedReward:
     measure: ClassVar[str] = "distance"
 
     def __post_init__(self) -> None:
-        if len(self.thresholds) != len(self.values):
-            raise ValueError(
-                f"GradedReward needs one value per threshold, got {len(self.thresholds)} "
-                f"thresholds and {len(self.values)} values."
-            )
+        _check_bands("GradedReward", self.thresholds, self.values)
         if list(self.thresholds) != sorted(self.thresholds):
             raise ValueError(f"GradedReward thresholds must increase, got {self.thresholds}.")
 
@@ -77,10 +87,7 @@ class GradedReward:
                 "The graded reward needs the distance to the object centre, but the backend "
                 "reported none (a real robot cannot measure it); use reward='binary'."
             )
-        for threshold, value in zip(self.thresholds, self.values, strict=True):
-            if distance <= threshold:
-                return float(value)
-        return float(self.fallback)
+        return _first_band(self, lambda threshold: distance <= threshold)
 
 
 @dataclass(frozen=True)
@@ -123,11 +130,7 @@ class ClearanceReward:
     measure: ClassVar[str] = "clearance"
 
     def __post_init__(self) -> None:
-        if len(self.thresholds) != len(self.values):
-            raise ValueError(
-                f"ClearanceReward needs one value per threshold, got {len(self.thresholds)} "
-                f"thresholds and {len(self.values)} values."
-            )
+        _check_bands("ClearanceReward", self.thresholds, self.values)
         if list(self.thresholds) != sorted(self.thresholds, reverse=True):
             raise ValueError(
                 f"ClearanceReward thresholds must decrease (the widest play first), got "
@@ -141,10 +144,7 @@ class ClearanceReward:
                 "The clearance reward needs the play between the cup's rim and the edge of the "
                 "top it sealed on, but the backend reported none (only a simulator knows it); "
                 "use reward='binary' on a real robot.")
-        for threshold, value in zip(self.thresholds, self.values, strict=True):
-            if clearance >= threshold:
-                return float(value)
-        return float(self.fallback)
+        return _first_band(self, lambda threshold: clearance >= threshold)
 
 
 def reward_measure(reward_fn: RewardFn) -> str:

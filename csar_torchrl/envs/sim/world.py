@@ -22,7 +22,7 @@ from csar_torchrl.envs.camera import (
     opengl_view_matrix,
 )
 from csar_torchrl.envs.heightmap import Workspace, project_to_heightmap
-from csar_torchrl.envs.objects import ObjectSpec, TopFaces, top_centres, top_faces
+from csar_torchrl.envs.objects import ObjectSpec, TopFaces, top_faces
 from csar_torchrl.envs.sim.ur5_urdf import URDF_PATH
 
 __all__ = ["PyBulletWorld", "ROBOT_GROUP", "SCENE_GROUP"]
@@ -212,8 +212,8 @@ class PyBulletWorld:
     def top_centres(self, body: int) -> np.ndarray:
         """World ``[K, 2]`` (x, y) of the centres of the object's flat tops
         (:func:`~csar_torchrl.envs.objects.top_centres`), at its current pose."""
-        if body not in self._top_centres:  # rasterised on first use (successful sim picks only)
-            centres = top_centres(self.object_specs[body])
+        if body not in self._top_centres:
+            centres = self._faces(body).centres()
             # object frame: the body frame is at the bounding box centre, h/2 above the bottom
             self._top_centres[body] = np.column_stack([centres, np.zeros(len(centres))])
         pos, quat = self.client.getBasePositionAndOrientation(body)
@@ -224,14 +224,19 @@ class PyBulletWorld:
         """Distance (metres) from each world ``(x, y)`` point (``[N, 2]``) to the edge of the
         object's top face under it, at its current pose
         (:meth:`~csar_torchrl.envs.objects.TopFaces.edge_distance`); 0 off the object."""
-        if body not in self._top_faces:  # rasterised on first use
-            self._top_faces[body] = top_faces(self.object_specs[body])
         pos, quat = self.client.getBasePositionAndOrientation(body)
         rot = np.asarray(self.client.getMatrixFromQuaternion(quat)).reshape(3, 3)
         pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         world = np.column_stack([pts, np.full(len(pts), pos[2])])
         local = (world - np.asarray(pos)) @ rot  # the inverse rotation: rot.T applied per row
-        return self._top_faces[body].edge_distance(local[:, :2])
+        return self._faces(body).edge_distance(local[:, :2])
+
+    def _faces(self, body: int) -> TopFaces:
+        """The object's rasterised top faces, on first use (successful sim picks only): the
+        flat-top centres and the edge distances read the same raster."""
+        if body not in self._top_faces:
+            self._top_faces[body] = top_faces(self.object_specs[body])
+        return self._top_faces[body]
 
     def objects_in_workspace(self) -> list[int]:
         """Objects whose centre lies inside the workspace rectangle, below its top."""
