@@ -34,9 +34,9 @@ SELF_WEIGHT_CONTRASTS = (
 )
 
 
-#: (variant, what differs from the default, the part file of its pre-trained start: "default"
-#: for the default's, which is in its own runs; None: not evaluated); the exploration and
-#: training-distribution study
+#: (variant, what differs from the default, its pre-trained start: a variant whose runs hold
+#: it (``--policies ...,pretrained``: "default", or the variant itself), else a part file;
+#: None: not evaluated); the exploration and training-distribution study
 EXPLORATION_ROWS = (
     ("default", "uniform exploration (the default)", "default"),
     ("local_0.5", "half the epsilon picks local, every agent", "start-0.5-local0.5"),
@@ -67,6 +67,8 @@ EXPLORATION_ROWS = (
      "default"),
     ("refined_default", "refine16_grow with the refinement's initial weights from a fixed seed "
      "(equal in every agent)", "default"),
+    ("twin", "sims and pre-training at the real cell's sizes (6.5 cm cubes, tops 1.5x) with "
+     "its cup: the real cell's geometry, the sim's looks", "twin"),
 )
 EXPLORATION_CELLS = ("real/novel", "sim/cubes", "sim/cylinders", "sim/novel")
 
@@ -75,14 +77,16 @@ def exploration_study(variants: dict, parts: dict) -> dict:
     """Per variant of :data:`EXPLORATION_ROWS`: the frozen real agent on the real cells and
     sim0 on the sim cells (mean and worst seed), its pre-trained start, the real agent minus
     the default's and sim0 minus its own start (paired by seed where both exist)."""
-    default_start = next((p["results"]["pre-trained start"] for p in variants.get("default", [])
-                          if "pre-trained start" in p["results"]), {})
+    def start_in_runs(variant):
+        return next((p["results"]["pre-trained start"] for p in variants.get(variant, [])
+                     if "pre-trained start" in p["results"]), {})
+
     rows = []
     for key, what, start_part in EXPLORATION_ROWS:
         ps = variants.get(key)
         if not ps:
             continue
-        start = default_start if start_part == "default" else next(
+        start = start_in_runs(start_part) if start_part in variants else next(
             iter(parts.get(start_part, {}).get("results", {}).values()), {})
         sim0_vs_start = {}
         for c in EXPLORATION_CELLS[1:]:

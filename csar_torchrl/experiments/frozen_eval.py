@@ -150,9 +150,11 @@ def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_
     section = OmegaConf.create(OmegaConf.to_container(cfg.env[kind], resolve=True))
     section.object_set = object_set  # a plain copy: hydra's configs refuse new keys (struct)
     if kind == "sim":
-        # a cell is its set at the sim's own sizes: a footprint randomized for training
-        # (env.sim.footprint_scale) leaves the held-out scenes, and the baselines', as they are
+        # a cell is its set at the sim's own sizes: a footprint or cube size chosen for
+        # training (env.sim.footprint_scale / object_size, e.g. the real cell's) leaves the
+        # held-out scenes, and the baselines', as they are
         section.pop("footprint_scale", None)
+        section.pop("object_size", None)
         section.pop("seal", None)  # a training cup (e.g. the real one's) leaves the cell as it is
         section.pop("reward_map", None)  # the sim's privileged training signal, not an input
     return make_env(section, seed)

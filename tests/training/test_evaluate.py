@@ -324,10 +324,12 @@ def test_sim_eval_cells_keep_the_sims_own_sizes_under_footprint_randomization():
     from csar_torchrl.experiments.frozen_eval import make_eval_env
 
     cfg = compose_csar_config(CSAR_CONFIG, preset="smoke",
-                              overrides=["+env.sim.footprint_scale=[1.0,1.5]"])
+                              overrides=["+env.sim.footprint_scale=[1.0,1.5]",
+                                         "env.sim.object_size=0.065"])
     env = make_eval_env(cfg, "sim", "novel")
     try:  # the held-out scenes (and the baselines') do not follow a training randomization
         assert env.backend.footprint_scale == (1.0, 1.0)
+        assert env.backend.object_size == 0.05  # nor the training cubes' size
     finally:
         env.close()
     assert list(cfg.env.sim.footprint_scale) == [1.0, 1.5]  # training keeps its draws
