@@ -15,6 +15,8 @@
     python benchmarks/bench_frozen_eval.py unseen --run runs/bench_frozen_eval/seed0-default ...
     # per object kind: is each policy's best pixel on each object sealable (ground truth)?
     python benchmarks/bench_frozen_eval.py kinds --run runs/bench_frozen_eval/seed0-default --start
+    # the frozen real agents restricted to the cells where the cell's cup has room
+    python benchmarks/bench_frozen_eval.py seal --run runs/bench_frozen_eval/seed0-default ...
     # where each greedy pick lands on a cell (ground truth): kind, rim play, pixels to a seal
     python benchmarks/bench_frozen_eval.py misses --run runs/bench_frozen_eval/seed0-default
     # another reality gap: its runs (real cells only) and its baselines
@@ -47,6 +49,7 @@ import torch
 from csar_torchrl.experiments import write_json
 from csar_torchrl.experiments.frozen_eval import (
     FrozenEvalHook,
+    cell_rim_radius,
     evaluate_cells,
     format_table,
     load_policy,
@@ -238,6 +241,85 @@ def qfilter(args) -> None:
     _save_part(f"qfilter{args.tag}.json", "qfilter " + " ".join(f"--run {r}" for r in args.run)
                + f" --kernels {args.kernels} --modes {args.modes} --robots {args.robots}"
                + (" --d4" if args.d4 else ""), res)
+
+
+def seal(args) -> None:
+    """Finished runs' frozen real agents acting on their Q-map as it is and restricted to the
+    cells where the cell's cup has room (``SealFilter``: its rim radius plus each margin), with
+    the heuristic, on the same held-out scenes (``--seed-stream 1``: another set of them)."""
+    runs, cfg = _finished_runs(args.run)
+    if float(cfg.env.sim.heightmap_resolution) != float(cfg.env.real.heightmap_resolution):
+        raise ValueError("seal: the sim and real cells' heightmap resolutions differ; the "
+                         "filter reads the real robot's (load_policy).")
+
+    def filtered(run, margin):
+        return lambda env: load_policy(run, "real", seal_rim_radius=cell_rim_radius(env),
+                                       seal_margin=margin)
+
+    margins = [float(m) for m in args.margins.split(",")]
+    policies = {}
+    for r in runs:
+        policies[f"csar real (frozen), {r.name}"] = load_policy(r, "real")
+        for margin in margins:
+            policies[f"csar real (frozen) + seal filter {margin * 1000:g} mm, {r.name}"] = \
+                filtered(r, margin)
+    policies.update(make_baselines(("heuristic",)))
+    cells = dict(CELLS, robots=tuple(args.robots.split(",")),
+                 object_sets=tuple(args.object_sets.split(",")))
+    res = evaluate_cells(policies, cfg, seed_stream=args.seed_stream, progress=print, **cells)
+    agreement = seal_agreement(runs, cfg, margins, cells, args.seed_stream)
+    _save_part(f"seal{args.tag}.json", "seal " + " ".join(f"--run {r}" for r in args.run)
+               + f" --margins {args.margins} --robots {args.robots}"
+               + f" --object-sets {args.object_sets}"
+               + f" --seed-stream {args.seed_stream}", res, seed_stream=args.seed_stream,
+               agreement_with_heuristic=agreement)
+
+
+def seal_agreement(runs, cfg, margins, cells, seed_stream) -> dict:
+    """How much of a seal-filtered pick is the net's: on the first pick of every held-out scene
+    (the scenes are still the same for every policy there), the share of picks on the
+    heuristic's cell and on its object (ground truth), of picks on the unfiltered net's cell,
+    and of scenes where no cell had the room asked for (the filter kept the roomiest cells)."""
+    from csar_torchrl.experiments.frozen_eval import make_eval_env
+    from csar_torchrl.modules import DepthHeuristicPolicy, SealFilter
+    from csar_torchrl.training.evaluate import GroundTruthOracle, heldout_scene_seeds
+
+    out = {}
+    heuristic = DepthHeuristicPolicy()
+    for robot in cells["robots"]:
+        for object_set in cells["object_sets"]:
+            cell = f"{robot}/{object_set}"
+            env = make_eval_env(cfg, robot, object_set)
+            try:
+                truth, rim = GroundTruthOracle(env), cell_rim_radius(env)
+                plain = {r.name: load_policy(r, "real") for r in runs}
+                filtered = {(r.name, m): load_policy(r, "real", seal_rim_radius=rim,
+                                                     seal_margin=m)
+                            for r in runs for m in margins}
+                counts = {}
+                for seed in heldout_scene_seeds(cells["num_scenes"], stream=seed_stream):
+                    torch.manual_seed(seed)  # the scene evaluate_policy starts from
+                    env.set_seed(seed)
+                    td = env.reset()
+                    h = int(heuristic(td.clone())["action"])
+                    body_of = {int(i): b for b, (_, m) in truth.object_tops().items()
+                               for i in np.flatnonzero(m)}
+                    most_room = float(SealFilter(None, rim_radius=rim, heightmap_resolution=float(
+                        env.workspace.resolution)).room(td["depth_heightmap"]).max())
+                    for r in runs:
+                        a0 = int(plain[r.name](td.clone())["action"])
+                        for m in margins:
+                            a = int(filtered[(r.name, m)](td.clone())["action"])
+                            c = counts.setdefault(f"{m * 1000:g} mm", np.zeros(5))
+                            c += [a == h, body_of.get(a, -1) == body_of.get(h, -2), a == a0,
+                                  most_room < rim + m, 1]
+                out[cell] = {k: {"heuristic_cell": v[0] / v[4], "heuristic_object": v[1] / v[4],
+                                 "unfiltered_cell": v[2] / v[4], "no_cell_with_room": v[3] / v[4],
+                                 "picks": int(v[4])} for k, v in counts.items()}
+                print(cell, out[cell])
+            finally:
+                env.close()
+    return out
 
 
 def bottleneck(args) -> None:
@@ -711,6 +793,14 @@ def main() -> None:
     gp.add_argument("--parts", default=",".join(GAP_PARTS))
     gp.add_argument("--object-sets", default="novel")
     gp.add_argument("--tag", default="", help="suffix of the part file")
+    se = sub.add_parser("seal")
+    se.add_argument("--run", action="append", required=True)
+    se.add_argument("--margins", default="0", help="room beyond the rim, metres, e.g. 0,0.003")
+    se.add_argument("--robots", default="sim,real")
+    se.add_argument("--object-sets", default="cubes,cylinders,novel")
+    se.add_argument("--seed-stream", type=int, default=0,
+                    help="0: the held-out scenes of every table; 1: another set (to choose on)")
+    se.add_argument("--tag", default="", help="suffix of the part file")
     qf = sub.add_parser("qfilter")
     qf.add_argument("--run", action="append", required=True)
     qf.add_argument("--kernels", default="3")
@@ -751,7 +841,7 @@ def main() -> None:
     {"baselines": baselines, "train": train_run, "diagnose": diagnose,
      "reset": reset_count, "report": report, "memory": memory, "unseen": unseen,
      "bottleneck": bottleneck, "d4": d4, "start": start, "kinds": kinds,
-     "gap-parts": gap_parts, "qfilter": qfilter, "misses": misses}[args.cmd](args)
+     "gap-parts": gap_parts, "qfilter": qfilter, "misses": misses, "seal": seal}[args.cmd](args)
 
 
 if __name__ == "__main__":

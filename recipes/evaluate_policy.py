@@ -5,6 +5,7 @@
     python recipes/evaluate_policy.py                                      # baselines only
     python recipes/evaluate_policy.py preset=smoke                         # < 1 min
     python recipes/evaluate_policy.py run_dir=... d4_average=true avoid_failed_radius=2
+    python recipes/evaluate_policy.py run_dir=... seal_rim_radius=cell   # + the seal filter
 
 Every policy (the run's agent, loaded with ``load_policy``: BatchNorm in eval mode, greedy, no
 learning; uniform random; the depth heuristic; the ground-truth oracle) picks on the same
@@ -21,6 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from csar_torchrl.experiments import write_json
 from csar_torchrl.experiments.frozen_eval import (
+    cell_rim_radius,
     evaluate_cells,
     format_table,
     load_policy,
@@ -39,8 +41,19 @@ def main(cfg: DictConfig) -> None:
     if cfg.run_dir:
         run = Path(cfg.run_dir)
         env_cfg = OmegaConf.load(run / "config.yaml")  # the cells of the run's own envs
-        policies[f"{cfg.robot} ({run.name})"] = load_policy(
-            run, cfg.robot, step=cfg.step, averaged=cfg.averaged, d4_average=cfg.d4_average)
+        kwargs = dict(step=cfg.step, averaged=cfg.averaged, d4_average=cfg.d4_average)
+        name = f"{cfg.robot} ({run.name})"
+        rim = cfg.seal_rim_radius
+        if rim is None:
+            policies[name] = load_policy(run, cfg.robot, **kwargs)
+        elif rim == "cell":  # each simulated cell's own cup (the policy is built per cell)
+            policies[f"{name} + seal filter"] = lambda env: load_policy(
+                run, cfg.robot, seal_rim_radius=cell_rim_radius(env),
+                seal_margin=float(cfg.seal_margin), **kwargs)
+        else:
+            policies[f"{name} + seal filter"] = load_policy(
+                run, cfg.robot, seal_rim_radius=float(rim), seal_margin=float(cfg.seal_margin),
+                **kwargs)
         out = Path(cfg.out_dir or run / "eval")
     else:
         env_cfg = compose_csar_config(CSAR_CONFIG, preset=cfg.csar_preset)

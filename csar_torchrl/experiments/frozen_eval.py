@@ -31,6 +31,7 @@ from csar_torchrl.training.evaluate import HELDOUT_SEED_BASE, evaluate_policy
 
 __all__ = [
     "FrozenEvalHook",
+    "cell_rim_radius",
     "evaluate_cells",
     "format_table",
     "load_final_agent_state",
@@ -81,7 +82,8 @@ def _agent_state(run_dir: Path, cfg, robot: str, step: int | None) -> dict[str, 
 def load_policy(
     run_dir: str | os.PathLike, robot: str = "real", *, step: int | None = None,
     averaged: bool | None = None, d4_average: bool = False, q_filter: int = 1,
-    q_filter_mode: str = "min", device: str | torch.device = "cpu",
+    q_filter_mode: str = "min", seal_rim_radius: float | None = None, seal_margin: float = 0.0,
+    device: str | torch.device = "cpu",
 ) -> TensorDictModuleBase:
     """The deployed greedy policy of ``robot`` in a run folder (a TorchRL ``QValueActor``).
 
@@ -97,7 +99,11 @@ def load_policy(
     passes per action). ``q_filter=k`` (odd, > 1): act on the ``k x k`` minimum (or, with
     ``q_filter_mode="mean"``, the mean) of the Q-map (:class:`~csar_torchrl.modules.QMapFilter`:
     the middle of what the net rates well rather than its single highest pixel), after the D4
-    average when both are asked for.
+    average when both are asked for. ``seal_rim_radius`` (metres, e.g. 0.013 for the
+    simulated real cell's cup): act on the net's best cell among those where a rim of that
+    radius plus ``seal_margin`` has room on a flat top of the depth heightmap
+    (:class:`~csar_torchrl.modules.SealFilter`, at the run's heightmap resolution for
+    ``robot``), after the other filters.
 
     Raises:
         CheckpointError: the checkpoint is missing, corrupted or does not fit the config.
@@ -108,7 +114,7 @@ def load_policy(
     """
     from hydra.utils import instantiate
 
-    from csar_torchrl.modules import D4Average, QMapFilter, make_q_actor
+    from csar_torchrl.modules import D4Average, QMapFilter, SealFilter, make_q_actor
 
     run_dir = Path(run_dir)
     cfg = _run_config(run_dir)
@@ -130,6 +136,10 @@ def load_policy(
         net = D4Average(net).eval()
     if q_filter != 1:
         net = QMapFilter(net, kernel=q_filter, mode=q_filter_mode).eval()
+    if seal_rim_radius is not None:
+        section = cfg.env.real if robot == "real" else cfg.env.sim
+        net = SealFilter(net, rim_radius=seal_rim_radius, margin=seal_margin,
+                         heightmap_resolution=float(section.heightmap_resolution)).eval()
     from torchrl.data import Categorical
 
     n = int(state["config"]["num_actions"])
@@ -158,6 +168,23 @@ def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_
         section.pop("seal", None)  # a training cup (e.g. the real one's) leaves the cell as it is
         section.pop("reward_map", None)  # the sim's privileged training signal, not an input
     return make_env(section, seed)
+
+
+def cell_rim_radius(env) -> float:
+    """The rim radius (metres) of the cup a simulated cell picks with: ``SimUR5Env``'s
+    ``SealCheck``, or the seal rule of a ``RealUR5Env`` over simulated hardware. A real robot's
+    is its cup's datasheet value (the simulated real cell's: 0.013).
+
+    Raises:
+        ValueError: ``env`` is not a simulated cell.
+    """
+    backend = getattr(env, "backend", None)
+    seal = getattr(backend, "seal", None) or getattr(
+        getattr(getattr(backend, "gripper", None), "cell", None), "seal", None)
+    if seal is None:
+        raise ValueError(f"{type(env).__name__} is not a simulated cell: pass the cup's rim "
+                         "radius (metres) instead, e.g. seal_rim_radius=0.013.")
+    return float(seal.rim_radius)
 
 
 def evaluate_cells(

@@ -7,7 +7,12 @@ from csar_torchrl.modules.actor import (
     make_q_actor,
 )
 from csar_torchrl.modules.exploration import PixelEGreedyModule
-from csar_torchrl.modules.heuristic import DepthHeuristicPolicy, flat_top_centre, flat_top_scores
+from csar_torchrl.modules.heuristic import (
+    DepthHeuristicPolicy,
+    flat_top_centre,
+    flat_top_distance,
+    flat_top_scores,
+)
 from csar_torchrl.modules.precision import (
     PRECISIONS,
     InferenceCopy,
@@ -15,7 +20,7 @@ from csar_torchrl.modules.precision import (
     compute_dtype,
     resolve_precision,
 )
-from csar_torchrl.modules.qmap_filter import QMAP_FILTER_MODES, QMapFilter
+from csar_torchrl.modules.qmap_filter import QMAP_FILTER_MODES, QMapFilter, SealFilter
 from csar_torchrl.modules.suction_net import SuctionNet
 from csar_torchrl.modules.symmetrize import D4Average
 
@@ -24,8 +29,10 @@ __all__ = [
     "D4Average",
     "QMapFilter",
     "QMAP_FILTER_MODES",
+    "SealFilter",
     "DepthHeuristicPolicy",
     "flat_top_centre",
+    "flat_top_distance",
     "flat_top_scores",
     "QMapFlatten",
     "make_q_actor",

@@ -27,7 +27,54 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["DepthHeuristicPolicy", "flat_top_centre", "flat_top_scores"]
+__all__ = ["DepthHeuristicPolicy", "flat_top_centre", "flat_top_distance", "flat_top_scores"]
+
+
+def _heightmap_2d(depth: np.ndarray) -> np.ndarray:
+    d = np.asarray(depth, dtype=np.float32)
+    if d.ndim == 3:
+        d = d[0]
+    if d.ndim != 2:
+        raise ValueError(f"a depth heightmap must be [H, W] or [1, H, W], got shape "
+                         f"{np.asarray(depth).shape}.")
+    return d
+
+
+def _flat_cells(d: np.ndarray, min_height: float, flatness_tolerance: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The median-filtered heightmap and its flat object cells (steps 1-2 of the module doc)."""
+    d = cv2.medianBlur(np.ascontiguousarray(d), 3)
+    kernel = np.ones((3, 3), np.uint8)
+    local_range = cv2.dilate(d, kernel) - cv2.erode(d, kernel)
+    return d, (d > min_height) & (local_range <= flatness_tolerance)
+
+
+def _distance(flat: np.ndarray) -> np.ndarray:
+    padded = np.pad(flat, 1).astype(np.uint8)  # the heightmap's border is not a flat top
+    return cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+
+
+def flat_top_distance(
+    depth: np.ndarray, *, min_height: float = 0.01, flatness_tolerance: float = 0.004
+) -> np.ndarray:
+    """Each cell's distance (in cells) to the nearest cell that is not on a flat top; 0 off
+    the flat tops. Steps 1-3 of the module doc, on one heightmap ``[H, W]`` (or ``[1, H, W]``).
+
+    Times the heightmap's resolution it bounds the room a suction cup has around that cell:
+    the room the depth heuristic maximises and :class:`~csar_torchrl.modules.SealFilter`
+    requires.
+
+    Examples:
+        >>> d = np.zeros((16, 16), np.float32)
+        >>> d[4:11, 4:11] = 0.03    # a 7 x 7 flat top
+        >>> dist = flat_top_distance(d)
+        >>> float(dist[0, 0]), float(dist[7, 4])   # the table, and the top's edge (not flat)
+        (0.0, 0.0)
+        >>> round(float(dist[7, 7]), 2)   # the centre; the median filter rounds the corners
+        2.83
+    """
+    d, flat = _flat_cells(_heightmap_2d(depth), min_height, flatness_tolerance)
+    return _distance(flat)
 
 
 def flat_top_scores(
@@ -46,25 +93,15 @@ def flat_top_scores(
         >>> divmod(int(np.argmax(flat_top_scores(d))), 16)
         (11, 9)
     """
-    d = np.asarray(depth, dtype=np.float32)
-    if d.ndim == 3:
-        d = d[0]
-    if d.ndim != 2:
-        raise ValueError(f"flat_top_centre takes a depth heightmap [H, W] or [1, H, W], got "
-                         f"shape {np.asarray(depth).shape}.")
+    d, flat = _flat_cells(_heightmap_2d(depth), min_height, flatness_tolerance)
     h, w = d.shape
-    d = cv2.medianBlur(np.ascontiguousarray(d), 3)
-    kernel = np.ones((3, 3), np.uint8)
-    local_range = cv2.dilate(d, kernel) - cv2.erode(d, kernel)
-    flat = (d > min_height) & (local_range <= flatness_tolerance)
     if not flat.any():
         if not (d > min_height).any():
             score = np.zeros((h, w), np.float32)
             score[h // 2, w // 2] = 1.0
             return score
         return d
-    padded = np.pad(flat, 1).astype(np.uint8)  # the heightmap's border is not a flat top
-    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    dist = _distance(flat)
     best = dist.max()
     top = dist >= best - 1e-6  # ties: the higher cell (argmax: lowest index first)
     return np.where(top, best + np.maximum(d, 0.0), dist).astype(np.float32)

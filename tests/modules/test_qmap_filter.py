@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from csar_torchrl.modules import QMapFilter
+from csar_torchrl.modules import QMapFilter, SealFilter
 
 
 class _Fixed(torch.nn.Module):
@@ -56,3 +56,80 @@ def test_min_filter_prefers_the_middle_of_a_plateau_to_a_lone_peak():
 def test_bad_arguments_are_refused(kernel, mode, match):
     with pytest.raises(ValueError, match=match):
         QMapFilter(_Fixed(torch.zeros(1, 1, 3, 3)), kernel=kernel, mode=mode)
+
+
+# --- SealFilter: the net's choice among the cells where the cup has room --------------------
+
+RES = 0.007  # metres per cell, the default cell's 0.448 m / 64
+
+
+def _rectangle_room(shape, rows, cols, res):
+    """Exact room of every cell centre on a rectangular top (metres to its nearest edge; 0 off
+    it): geometry, independent of the distance transform the filter uses."""
+    i, j = np.mgrid[:shape[0], :shape[1]].astype(float)
+    (r0, r1), (c0, c1) = rows, cols  # the top spans [r0, r1) x [c0, c1) in cell units
+    room = np.minimum.reduce([i + 0.5 - r0, r1 - (i + 0.5), j + 0.5 - c0, c1 - (j + 0.5)])
+    return np.clip(room, 0.0, None) * res
+
+
+def _two_tops():
+    """A wide top (11 x 13 cells) and a narrow step (3 cells wide), both flat, on a 32 x 32 map."""
+    depth = torch.zeros(1, 1, 32, 32)
+    depth[..., 3:14, 3:16] = 0.04
+    depth[..., 20:23, 5:28] = 0.06
+    return depth
+
+
+@pytest.mark.parametrize("rim,margin", [(0.010, 0.0), (0.013, 0.0), (0.013, 0.004)])
+def test_seal_filter_keeps_only_cells_whose_true_room_fits_the_rim(rim, margin):
+    depth = _two_tops()
+    torch.manual_seed(1)
+    q = torch.randn(1, 1, 32, 32)
+    q[..., 21, 10] = 5.0            # the net's favourite: the middle of the narrow step
+    net = SealFilter(_Fixed(q), rim_radius=rim, heightmap_resolution=RES, margin=margin)
+    out = net(torch.zeros(1, 3, 32, 32), depth)[0, 0]
+    kept = out > q.min() - 0.5
+    true_room = np.maximum(_rectangle_room((32, 32), (3, 14), (3, 16), RES),
+                           _rectangle_room((32, 32), (20, 23), (5, 28), RES))
+    assert kept.any()
+    assert (true_room[kept.numpy()] >= rim + margin).all()  # never a rim over an edge
+    assert torch.equal(out[kept], q[0, 0][kept])            # kept cells keep their values
+    i, j = divmod(int(out.flatten().argmax()), 32)
+    assert 3 <= i < 14 and 3 <= j < 16                       # the narrow step is vetoed
+    assert out.flatten().argmax() == torch.where(kept, q[0, 0], -torch.inf).flatten().argmax()
+
+
+def test_seal_filter_without_room_keeps_the_roomiest_cells_and_without_tops_the_map():
+    depth = torch.zeros(1, 1, 16, 16)
+    depth[..., 4:9, 4:9] = 0.03     # a 5 x 5 top: ~2 cells of room at its centre, < 0.05 m
+    q = torch.randn(1, 1, 16, 16)
+    net = SealFilter(_Fixed(q), rim_radius=0.05, heightmap_resolution=RES)
+    kept = net(torch.zeros(1, 3, 16, 16), depth)[0, 0] > q.min() - 0.5
+    room = net.room(depth)[0, 0]
+    assert kept.any() and torch.equal(kept, room == room.max())  # the heuristic's cells
+    table = torch.zeros(1, 1, 16, 16)
+    assert torch.equal(net(torch.zeros(1, 3, 16, 16), table), q)  # nothing flat: unchanged
+
+
+def test_seal_filter_treats_non_finite_depth_as_no_room_and_batches():
+    depth = _two_tops().repeat(2, 1, 1, 1)
+    depth[1, 0, 6:9, 6:9] = float("nan")   # missing depth in the middle of the wide top
+    depth[1, 0, 10, 10] = float("inf")
+    q = torch.zeros(2, 1, 32, 32)
+    net = SealFilter(_Fixed(q), rim_radius=0.010, heightmap_resolution=RES)
+    room = net.room(depth)
+    assert torch.isfinite(room).all() and (room >= 0).all()
+    assert room[1, 0, 7, 7] == 0 and room[0, 0, 7, 7] > 0.010
+    assert net(torch.zeros(2, 3, 32, 32), depth).shape == q.shape
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"rim_radius": float("nan")}, "finite"), ({"rim_radius": float("inf")}, "finite"),
+    ({"rim_radius": 0.0}, "> 0"), ({"heightmap_resolution": -0.007}, "> 0"),
+    ({"margin": -0.001}, "margin >= 0"), ({"margin": True}, "finite"),
+    ({"rim_radius": "13mm"}, "finite"), ({"flatness_tolerance": 1e300 * 1e300}, "finite"),
+])
+def test_seal_filter_refuses_bad_sizes(kwargs, match):
+    args = {"rim_radius": 0.013, "heightmap_resolution": RES, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        SealFilter(_Fixed(torch.zeros(1, 1, 3, 3)), **args)

@@ -20,7 +20,7 @@ from csar_torchrl.experiments.frozen_eval import (
     load_policy,
 )
 from csar_torchrl.experiments.studies import compose_csar_config
-from csar_torchrl.modules import DepthHeuristicPolicy, SuctionNet
+from csar_torchrl.modules import DepthHeuristicPolicy, SealFilter, SuctionNet
 from csar_torchrl.training import PixelDQNAgent, derive_seed, save_checkpoint
 from csar_torchrl.training.evaluate import (
     HELDOUT_SEED_BASE,
@@ -388,6 +388,14 @@ def test_load_policy_deploys_the_averaged_network_where_the_run_kept_one(tmp_pat
         torch.testing.assert_close(q_min, q_min_ref.flatten())
         q_mean = load_policy(run, "real", q_filter=3, q_filter_mode="mean")(td.clone())
         assert not torch.allclose(q_mean["action_value"], q_min)
+        sealed = load_policy(run, "real", seal_rim_radius=0.01)(td.clone())
+        room = SealFilter(None, rim_radius=0.01, heightmap_resolution=float(
+            cfg.env.real.heightmap_resolution)).room(td["depth_heightmap"]).flatten()
+        kept = sealed["action_value"] > sealed["action_value"].min()
+        assert 0 < int(kept.sum()) < kept.numel() and (room[kept] >= 0.01).all()
+        torch.testing.assert_close(sealed["action_value"][kept], q_avg[kept])
+        assert room[sealed["action"]] >= 0.01 and int(sealed["action"]) == int(
+            torch.where(kept, q_avg, -torch.inf).argmax())
     finally:
         env.close()
 
@@ -406,3 +414,40 @@ def test_pretrain_env_sim_overrides_the_pretraining_scenes_alone(tmp_path):
     assert cfg.env.sim.object_set != "cubes+stepped"  # CSAR's sim agents keep env.sim
     assert "footprint_scale" not in cfg.env.sim
     assert _pretrain_parts(pre) != _pretrain_parts(cfg)  # another pre-training, another cache
+
+
+def test_a_null_pretrain_override_pretrains_on_the_cache_of_a_config_without_the_key():
+    from csar_torchrl.experiments.experiment import _pretrain_parts, _pretraining_config
+
+    base = compose_csar_config(CSAR_CONFIG, preset="smoke")
+    twin = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=[
+        "+env.sim.seal.rim_radius=0.013", "+env.sim.footprint_scale=1.5",
+        "+pretrain.env_sim.seal=null", "+pretrain.env_sim.footprint_scale=null"])
+    OmegaConf.set_struct(twin, True)  # as hydra hands it over
+    pre = _pretraining_config(twin)
+    assert "seal" not in pre.env.sim and "footprint_scale" not in pre.env.sim
+    assert twin.env.sim.seal.rim_radius == 0.013  # CSAR's sim agents keep their cup
+    assert _pretrain_parts(pre) == _pretrain_parts(base)  # the start without the keys, reused
+    assert _pretrain_parts(_pretraining_config(compose_csar_config(
+        CSAR_CONFIG, preset="smoke", overrides=["+env.sim.seal.rim_radius=0.013"]))
+    ) != _pretrain_parts(base)  # without the null, the cup is part of the pre-training
+
+
+def test_cell_rim_radius_reads_each_simulated_cells_cup_and_refuses_other_envs():
+    from csar_torchrl.envs.real import RealUR5Env
+    from csar_torchrl.envs.sim.suction import SealCheck
+    from csar_torchrl.experiments.frozen_eval import cell_rim_radius
+
+    for kwargs, rim in (({}, 0.010), ({"seal": SealCheck(rim_radius=0.012)}, 0.012)):
+        env = SimUR5Env(**SIM32, **kwargs)
+        try:
+            assert cell_rim_radius(env) == pytest.approx(rim)
+        finally:
+            env.close()
+    real = RealUR5Env.fast(num_objects=2, seed=0)
+    try:  # the simulated real cell's strict cup (RealityGap.seal_check at scale 1)
+        assert cell_rim_radius(real) == pytest.approx(0.013)
+    finally:
+        real.close()
+    with pytest.raises(ValueError, match="seal_rim_radius=0.013"):
+        cell_rim_radius(fake_suction_env())

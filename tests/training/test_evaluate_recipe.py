@@ -29,3 +29,18 @@ def test_evaluate_policy_recipe_smoke(tmp_path):
     assert res["oracle"]["sim/cubes"]["success"] == 1.0
     assert (out / "eval.png").stat().st_size > 1000
     assert "| policy | sim/cubes |" in (out / "eval.md").read_text()
+
+
+def test_evaluate_policy_recipe_with_the_seal_filter_of_each_cell(tmp_path):
+    run, _ = _fake_run(tmp_path)
+    out = tmp_path / "eval"
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "recipes" / "evaluate_policy.py"), "preset=smoke",
+         f"run_dir={run}", f"out_dir={out}", "object_sets=[cubes]", "baselines=[heuristic]",
+         "seal_rim_radius=cell", "seal_margin=0.002"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    written = json.loads((out / "eval.json").read_text())
+    assert set(written["results"]) == {"real (run) + seal filter", "heuristic"}
+    assert written["config"]["seal_margin"] == 0.002
+    assert written["results"]["real (run) + seal filter"]["sim/cubes"]["num_picks"] == 4

@@ -10,6 +10,10 @@ step: null                # null: final.pt; else checkpoints/step_<step>/ (if st
 averaged: null            # null: the averaged network where the run kept one; false: last weights
 d4_average: false         # average the Q-map over the heightmap's 8 flips / quarter turns
 avoid_failed_radius: 0    # failure memory at deployment, cells (0: plain greedy; 0.5: the failed pixel alone)
+seal_rim_radius: null     # metres: the net's best cell among those where a cup rim this size
+                          # (+ seal_margin) has room on a flat top (SealFilter; e.g. 0.013 for
+                          # the real cell's cup); cell: each simulated cell's own cup; null: off
+seal_margin: 0.0035       # room beyond the rim (metres; chosen on seed_stream 1, docs/results.md)
 cells: [sim, real]        # env kinds: the run's env.sim / env.real
 object_sets: [cubes, cylinders, novel]
 baselines: [random, heuristic, oracle]
