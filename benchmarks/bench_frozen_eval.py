@@ -66,6 +66,7 @@ from frozen_eval_studies import (  # noqa: E402  (a sibling module of this scrip
     format_gap_parts,
     format_gap_sweep,
     format_misses,
+    format_seal,
     format_self_weight,
     gap_parts_study,
     over_seeds,
@@ -73,6 +74,7 @@ from frozen_eval_studies import (  # noqa: E402  (a sibling module of this scrip
     plot_gap_sweep,
     plot_self_weight,
     reality_gap_sweep,
+    seal_study,
     self_weight_study,
 )
 
@@ -263,6 +265,8 @@ def seal(args) -> None:
         for margin in margins:
             policies[f"csar real (frozen) + seal filter {margin * 1000:g} mm, {r.name}"] = \
                 filtered(r, margin)
+    for margin in margins:  # what the filter does alone: a uniformly random net behind it
+        policies[f"random + seal filter {margin * 1000:g} mm"] = _random_sealed(margin)
     policies.update(make_baselines(("heuristic",)))
     cells = dict(CELLS, robots=tuple(args.robots.split(",")),
                  object_sets=tuple(args.object_sets.split(",")))
@@ -273,6 +277,27 @@ def seal(args) -> None:
                + f" --object-sets {args.object_sets}"
                + f" --seed-stream {args.seed_stream}", res, seed_stream=args.seed_stream,
                agreement_with_heuristic=agreement)
+
+
+class _UniformQ(torch.nn.Module):
+    """A Q map of uniform noise: the seal filter's choice with no learning behind it (the
+    evaluation seeds torch per scene, so it draws the same cells every time)."""
+
+    def forward(self, color, depth):
+        return torch.rand(depth.shape)
+
+
+def _random_sealed(margin: float):
+    from torchrl.data import Categorical
+
+    from csar_torchrl.modules import SealFilter, make_q_actor
+
+    def make(env):
+        net = SealFilter(_UniformQ(), rim_radius=cell_rim_radius(env), margin=margin,
+                         heightmap_resolution=float(env.workspace.resolution))
+        h, w = env.workspace.shape
+        return make_q_actor(net, action_spec=Categorical(h * w)).eval()
+    return make
 
 
 def seal_agreement(runs, cfg, margins, cells, seed_stream) -> dict:
@@ -663,6 +688,7 @@ def report(args) -> None:
     unseen_parts = {k: parts.pop(k) for k in list(parts) if k.startswith("unseen")}
     diagnoses = {k: parts.pop(k) for k in list(parts) if k.startswith("diagnose-")}
     misses_parts = {k: parts.pop(k) for k in list(parts) if k.startswith("misses-")}
+    seal = seal_study({k: parts.pop(k) for k in list(parts) if k.startswith("seal")})
     by_kind = {pol: row for k in [k for k in parts if k.startswith("kinds")]
                for pol, row in parts.pop(k)["results"].items()}
     table: dict[str, dict] = {}
@@ -734,6 +760,9 @@ def report(args) -> None:
     if misses_parts:
         md += ("\n\nWhere the greedy picks land (ground truth, per object kind):\n\n"
                + format_misses(misses_parts))
+    if seal:
+        md += ("\n\nThe frozen real agents restricted to the cells where the cup has room "
+               "(SealFilter):\n\n" + format_seal(seal))
     if unseen_table:
         md += "\n\nShapes no agent trained on (crosses, T-shapes):\n\n" + format_table(unseen_table)
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -745,7 +774,7 @@ def report(args) -> None:
         "misses": {k: {pol: {kk: vv for kk, vv in r.items() if kk != "picks"}
                        for pol, r in v["results"].items()} for k, v in misses_parts.items()},
         "reality_gap_sweep": sweep, "self_weight_study": self_weight,
-        "exploration_study": exploration,
+        "exploration_study": exploration, "seal_filter": seal,
         "gap_parts": gap_parts,
         "best_pixel_sealable_by_kind": by_kind,
         "parts": parts,

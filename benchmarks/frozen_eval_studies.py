@@ -69,6 +69,10 @@ EXPLORATION_ROWS = (
      "(equal in every agent)", "default"),
     ("twin", "sims and pre-training at the real cell's sizes (6.5 cm cubes, tops 1.5x) with "
      "its cup: the real cell's geometry, the sim's looks", "twin"),
+    ("twin_sims", "twin for CSAR's sims only, on the default's start "
+     "(+pretrain.env_sim.seal=null ...)", "default"),
+    ("sims_lr3e-4", "the sims learn at lr 3e-4 during CSAR, the real agent at 1e-3 "
+     "(real_agent.lr; same start)", "default"),
 )
 EXPLORATION_CELLS = ("real/novel", "sim/cubes", "sim/cylinders", "sim/novel")
 
@@ -412,4 +416,57 @@ def format_misses(parts: dict) -> str:
                 lines.append(f"| {cell} | {pol} | {kind} | {k['picks']} | {k['failures']} | "
                              f"{k['failures_repeated']} | {k['failures_within_1px_of_sealable']} "
                              f"| {k['success_play_mm_mean']:.1f} |")
+    return "\n".join(lines)
+
+
+def seal_study(seal_parts: dict) -> dict:
+    """Per part of ``bench_frozen_eval.py seal`` (one held-out stream each): the frozen real
+    agents with and without the seal filter, mean and worst over the runs, per cell, the
+    heuristic on the same scenes, and the first-pick agreement with the heuristic."""
+    out = {}
+    for name, part in seal_parts.items():
+        res = part["results"]
+        groups: dict[str, list[dict]] = {}
+        for pol, row in res.items():
+            if pol != "heuristic":  # the runs' agents (", <run>" last) and the random net
+                label = pol.rsplit(", ", 1)[0] if pol.startswith("csar ") else pol
+                groups.setdefault(label, []).append(row)
+        rows = {}
+        for label, rs in groups.items():
+            rows[label] = {c: {"mean": float(np.mean([r[c]["success"] for r in rs])),
+                               "min": float(np.min([r[c]["success"] for r in rs])),
+                               "n": len(rs)} for c in rs[0]}
+        out[name] = {"seed_stream": part.get("seed_stream", 0), "rows": rows,
+                     "heuristic": {c: v["success"] for c, v in res.get("heuristic", {}).items()},
+                     "agreement_with_heuristic": part.get("agreement_with_heuristic", {}),
+                     "command": part.get("command")}
+    return out
+
+
+def format_seal(study: dict) -> str:
+    """The seal-filter study as markdown: one table per held-out stream, then the agreement."""
+    lines = []
+    for name, s in study.items():
+        cells = list(next(iter(s["rows"].values()))) if s["rows"] else []
+        lines += [f"{name} (held-out stream {s['seed_stream']}): mean (worst) over runs", "",
+                  "| policy | " + " | ".join(cells) + " |", "|---" * (len(cells) + 1) + "|"]
+        for label, row in s["rows"].items():
+            lines.append(f"| {label} | " + " | ".join(
+                f"{row[c]['mean']:.2f} ({row[c]['min']:.2f})" for c in cells) + " |")
+        if s["heuristic"]:
+            lines.append("| heuristic (same scenes) | " + " | ".join(
+                f"{s['heuristic'].get(c, float('nan')):.2f}" for c in cells) + " |")
+        agree = s["agreement_with_heuristic"]
+        if agree:
+            lines += ["", "First pick of each scene, seal-filtered agent: share on the "
+                      "heuristic's cell / its object / the unfiltered net's cell; scenes where "
+                      "no cell had the room asked for", "",
+                      "| cell | margin | heuristic's cell | heuristic's object | unfiltered "
+                      "net's cell | no cell with room |", "|---" * 6 + "|"]
+            for cell, by_margin in agree.items():
+                for margin, a in by_margin.items():
+                    lines.append(f"| {cell} | {margin} | {a['heuristic_cell']:.2f} | "
+                                 f"{a['heuristic_object']:.2f} | {a['unfiltered_cell']:.2f} | "
+                                 f"{a['no_cell_with_room']:.2f} |")
+        lines.append("")
     return "\n".join(lines)
