@@ -50,10 +50,13 @@ def main(cfg: DictConfig) -> None:
             policies[f"{name} + seal filter"] = lambda env: load_policy(
                 run, cfg.robot, seal_rim_radius=cell_rim_radius(env),
                 seal_margin=float(cfg.seal_margin), **kwargs)
-        else:
+        elif isinstance(rim, (int, float)) and not isinstance(rim, bool):
             policies[f"{name} + seal filter"] = load_policy(
                 run, cfg.robot, seal_rim_radius=float(rim), seal_margin=float(cfg.seal_margin),
                 **kwargs)
+        else:
+            raise ValueError(f"seal_rim_radius must be null, 'cell' or the cup's rim radius in "
+                             f"metres (e.g. 0.013), got {rim!r}.")
         out = Path(cfg.out_dir or run / "eval")
     else:
         env_cfg = compose_csar_config(CSAR_CONFIG, preset=cfg.csar_preset)

@@ -97,6 +97,10 @@ class SealFilter(nn.Module):
     where no cell is flat at all the map is unchanged. No learning: it reads the cup's size and
     the heightmap. Deploy-time only (one distance transform per heightmap on the CPU).
 
+    A guard, not a learned skill: on the simulated cells a Q map of uniform noise behind it
+    picks as well as the depth heuristic (docs/results.md, "A seal filter at deployment"), so
+    a filtered score says nothing about what the net learnt.
+
     Args:
         net (nn.Module): a Q-map network ``(color [*B, 3, H, W], depth [*B, 1, H, W]) ->
             [*B, 1, H, W]`` (e.g. :class:`~csar_torchrl.modules.SuctionNet`). Shared, not

@@ -44,3 +44,13 @@ def test_evaluate_policy_recipe_with_the_seal_filter_of_each_cell(tmp_path):
     assert set(written["results"]) == {"real (run) + seal filter", "heuristic"}
     assert written["config"]["seal_margin"] == 0.002
     assert written["results"]["real (run) + seal filter"]["sim/cubes"]["num_picks"] == 4
+
+
+def test_evaluate_policy_recipe_refuses_a_seal_radius_that_is_not_a_length(tmp_path):
+    run, _ = _fake_run(tmp_path)
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "recipes" / "evaluate_policy.py"), "preset=smoke",
+         f"run_dir={run}", f"out_dir={tmp_path / 'eval'}", "seal_rim_radius=13mm"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert proc.returncode != 0
+    assert "seal_rim_radius must be null, 'cell' or the cup's rim radius" in proc.stderr
