@@ -159,6 +159,7 @@ def _csar_schema() -> dict[str, Any]:
         "pretrain.level": Float(**_FRACTION, null=True, doc="sim success to pre-train to"),
         "pretrain.levels": ListOf(Float(**_FRACTION)),
         "pretrain.max_steps": Int(1),
+        "pretrain.window": Int(1, null=True, doc="picks the pre-training level is measured over"),
         "pretrain.seed": Int(0),
         "pretrain.agent": agent_kwargs(),
         "pretrain.env_sim": Kwargs(rules=_ENV_RULES),

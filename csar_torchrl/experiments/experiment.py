@@ -343,15 +343,19 @@ def _pretraining_config(cfg: DictConfig) -> DictConfig:
     """``cfg`` with ``pretrain.env_sim`` merged into ``env.sim`` (a pre-training on other
     scenes than the sim agents' CSAR phase) and ``pretrain.net`` into ``net`` (a start
     without the parts the CSAR net adds, e.g. ``refine_width: 0``); ``cfg`` itself when there
-    is neither. A ``null`` override removes the key, so the pre-training takes the env's or
+    is neither (and no ``pretrain.window``, which replaces ``metrics.window`` for the
+    level the pre-training stops at). A ``null`` override removes the key, so the pre-training takes the env's or
     net's own default for it: with CSAR's ``+env.sim.seal=...``, ``+pretrain.env_sim.seal=null``
     pre-trains with the sim's own cup, on the very cache a config without the key uses."""
     env_overrides = _plain(cfg.pretrain.get("env_sim") or {})
     net_overrides = _plain(cfg.pretrain.get("net") or {})
-    if not env_overrides and not net_overrides:
+    window = cfg.pretrain.get("window")
+    if not env_overrides and not net_overrides and window is None:
         return cfg
     merged = OmegaConf.merge(cfg, {})
     with open_dict(merged):
+        if window is not None:  # the level's window (part of the cache key through metrics)
+            merged.metrics.window = int(window)
         for section, overrides in ((merged.env.sim, env_overrides), (merged.net, net_overrides)):
             for key, value in overrides.items():
                 if value is None:

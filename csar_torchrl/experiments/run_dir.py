@@ -62,6 +62,7 @@ RESUME_ADDED_DEFAULTS = {
     "pretrain.env_sim": {},
     "pretrain.net": {},
     "pretrain.net.refine_width": 0,
+    "pretrain.window": None,
     "net.refine_width": 0,
 }
 

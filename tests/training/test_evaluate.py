@@ -451,3 +451,14 @@ def test_cell_rim_radius_reads_each_simulated_cells_cup_and_refuses_other_envs()
         real.close()
     with pytest.raises(ValueError, match="seal_rim_radius=0.013"):
         cell_rim_radius(fake_suction_env())
+
+
+def test_pretrain_window_sets_the_level_window_of_the_pretraining_alone():
+    from csar_torchrl.experiments.experiment import _pretrain_parts, _pretraining_config
+
+    base = compose_csar_config(CSAR_CONFIG, preset="smoke")
+    assert base.pretrain.window is None and _pretraining_config(base) is base  # the old caches
+    wide = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=["pretrain.window=50"])
+    pre = _pretraining_config(wide)
+    assert pre.metrics.window == 50 and wide.metrics.window == base.metrics.window
+    assert _pretrain_parts(pre)["window"] == 50 and _pretrain_parts(pre) != _pretrain_parts(base)

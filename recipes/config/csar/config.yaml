@@ -76,6 +76,8 @@ pretrain:
   level: 0.5              # sim success to pre-train to; null: start from scratch
   levels: [0.3, 0.5, 0.7, 0.9]   # levels saved on the way (cached, reused by ablations)
   max_steps: 1500
+  window: null            # picks the level is measured over (null: metrics.window, 20); one
+                          # lucky 20-pick window can stop a pre-training early (docs/results.md)
   seed: 0                 # one pre-training shared by all seeds of a study
   agent:                  # agent overrides during pre-training
     replay_capacity: 1500
