@@ -344,9 +344,10 @@ def _pretraining_config(cfg: DictConfig) -> DictConfig:
     scenes than the sim agents' CSAR phase) and ``pretrain.net`` into ``net`` (a start
     without the parts the CSAR net adds, e.g. ``refine_width: 0``); ``cfg`` itself when there
     is neither (and no ``pretrain.window``, which replaces ``metrics.window`` for the
-    level the pre-training stops at). A ``null`` override removes the key, so the pre-training takes the env's or
-    net's own default for it: with CSAR's ``+env.sim.seal=...``, ``+pretrain.env_sim.seal=null``
-    pre-trains with the sim's own cup, on the very cache a config without the key uses."""
+    level the pre-training stops at). A ``null`` override removes the key, so the pre-training
+    takes the env's or net's own default for it: with CSAR's ``+env.sim.seal=...``,
+    ``+pretrain.env_sim.seal=null`` pre-trains with the sim's own cup, on the very cache a
+    config without the key uses."""
     env_overrides = _plain(cfg.pretrain.get("env_sim") or {})
     net_overrides = _plain(cfg.pretrain.get("net") or {})
     window = cfg.pretrain.get("window")
