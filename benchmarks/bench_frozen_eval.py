@@ -306,7 +306,7 @@ def seal_agreement(runs, cfg, margins, cells, seed_stream) -> dict:
     heuristic's cell and on its object (ground truth), of picks on the unfiltered net's cell,
     and of scenes where no cell had the room asked for (the filter kept the roomiest cells)."""
     from csar_torchrl.experiments.frozen_eval import make_eval_env
-    from csar_torchrl.modules import DepthHeuristicPolicy, SealFilter
+    from csar_torchrl.modules import DepthHeuristicPolicy, flat_top_distance
     from csar_torchrl.training.evaluate import GroundTruthOracle, heldout_scene_seeds
 
     out = {}
@@ -329,8 +329,8 @@ def seal_agreement(runs, cfg, margins, cells, seed_stream) -> dict:
                     h = int(heuristic(td.clone())["action"])
                     body_of = {int(i): b for b, (_, m) in truth.object_tops().items()
                                for i in np.flatnonzero(m)}
-                    most_room = float(SealFilter(None, rim_radius=rim, heightmap_resolution=float(
-                        env.workspace.resolution)).room(td["depth_heightmap"]).max())
+                    most_room = float(flat_top_distance(td["depth_heightmap"].numpy()).max()
+                                      ) * float(env.workspace.resolution)
                     for r in runs:
                         a0 = int(plain[r.name](td.clone())["action"])
                         for m in margins:

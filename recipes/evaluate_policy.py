@@ -46,17 +46,14 @@ def main(cfg: DictConfig) -> None:
         rim = cfg.seal_rim_radius
         if rim is None:
             policies[name] = load_policy(run, cfg.robot, **kwargs)
-        elif rim == "cell":  # each simulated cell's own cup (the policy is built per cell)
-            policies[f"{name} + seal filter"] = lambda env: load_policy(
-                run, cfg.robot, seal_rim_radius=cell_rim_radius(env),
-                seal_margin=float(cfg.seal_margin), **kwargs)
-        elif isinstance(rim, (int, float)) and not isinstance(rim, bool):
-            policies[f"{name} + seal filter"] = load_policy(
-                run, cfg.robot, seal_rim_radius=float(rim), seal_margin=float(cfg.seal_margin),
-                **kwargs)
         else:
-            raise ValueError(f"seal_rim_radius must be null, 'cell' or the cup's rim radius in "
-                             f"metres (e.g. 0.013), got {rim!r}.")
+            if rim != "cell" and (isinstance(rim, bool) or not isinstance(rim, (int, float))):
+                raise ValueError(f"seal_rim_radius must be null, 'cell' or the cup's rim radius "
+                                 f"in metres (e.g. 0.013), got {rim!r}.")
+            # built per cell: "cell" reads each simulated cell's own cup
+            policies[f"{name} + seal filter"] = lambda env: load_policy(
+                run, cfg.robot, seal_margin=float(cfg.seal_margin), **kwargs,
+                seal_rim_radius=cell_rim_radius(env) if rim == "cell" else float(rim))
         out = Path(cfg.out_dir or run / "eval")
     else:
         env_cfg = compose_csar_config(CSAR_CONFIG, preset=cfg.csar_preset)

@@ -169,7 +169,7 @@ class SealFilter(nn.Module):
         room = self.room(depth_heightmap).reshape(-1, q.shape[-2] * q.shape[-1])
         flat_q = q.reshape(room.shape)
         best = room.max(-1, keepdim=True).values
-        need = torch.minimum(best, torch.full_like(best, self.rim_radius + self.margin))
+        need = best.clamp(max=self.rim_radius + self.margin)
         keep = (room >= need - 1e-9) | (best <= 0)  # no flat cell: the map as it is
         floor = flat_q.detach().min(-1, keepdim=True).values - 1.0
         return torch.where(keep, flat_q, floor.to(flat_q.dtype)).reshape(q.shape)

@@ -12,14 +12,20 @@ from tests.training.test_evaluate import _fake_run
 REPO = Path(__file__).resolve().parents[2]
 
 
-def test_evaluate_policy_recipe_smoke(tmp_path):
+def _evaluate(tmp_path, *overrides):
+    """The recipe on a fake run folder (smoke preset): (process, its out_dir)."""
     run, _ = _fake_run(tmp_path)
     out = tmp_path / "eval"
     proc = subprocess.run(
         [sys.executable, str(REPO / "recipes" / "evaluate_policy.py"), "preset=smoke",
-         f"run_dir={run}", f"out_dir={out}", "object_sets=[cubes]", "d4_average=true",
-         "avoid_failed_radius=1"],
+         f"run_dir={run}", f"out_dir={out}", *overrides],
         cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    return proc, out
+
+
+def test_evaluate_policy_recipe_smoke(tmp_path):
+    proc, out = _evaluate(tmp_path, "object_sets=[cubes]", "d4_average=true",
+                          "avoid_failed_radius=1")
     assert proc.returncode == 0, proc.stderr[-2000:]
     written = json.loads((out / "eval.json").read_text())
     res = written["results"]
@@ -32,13 +38,8 @@ def test_evaluate_policy_recipe_smoke(tmp_path):
 
 
 def test_evaluate_policy_recipe_with_the_seal_filter_of_each_cell(tmp_path):
-    run, _ = _fake_run(tmp_path)
-    out = tmp_path / "eval"
-    proc = subprocess.run(
-        [sys.executable, str(REPO / "recipes" / "evaluate_policy.py"), "preset=smoke",
-         f"run_dir={run}", f"out_dir={out}", "object_sets=[cubes]", "baselines=[heuristic]",
-         "seal_rim_radius=cell", "seal_margin=0.002"],
-        cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    proc, out = _evaluate(tmp_path, "object_sets=[cubes]", "baselines=[heuristic]",
+                          "seal_rim_radius=cell", "seal_margin=0.002")
     assert proc.returncode == 0, proc.stderr[-2000:]
     written = json.loads((out / "eval.json").read_text())
     assert set(written["results"]) == {"real (run) + seal filter", "heuristic"}
@@ -47,10 +48,6 @@ def test_evaluate_policy_recipe_with_the_seal_filter_of_each_cell(tmp_path):
 
 
 def test_evaluate_policy_recipe_refuses_a_seal_radius_that_is_not_a_length(tmp_path):
-    run, _ = _fake_run(tmp_path)
-    proc = subprocess.run(
-        [sys.executable, str(REPO / "recipes" / "evaluate_policy.py"), "preset=smoke",
-         f"run_dir={run}", f"out_dir={tmp_path / 'eval'}", "seal_rim_radius=13mm"],
-        cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    proc, _ = _evaluate(tmp_path, "seal_rim_radius=13mm")
     assert proc.returncode != 0
     assert "seal_rim_radius must be null, 'cell' or the cup's rim radius" in proc.stderr
