@@ -26,12 +26,19 @@ heights: cross-sections (radii, arm and step widths) by ``s``, lengths along an 
 block's long side by ``sqrt(s)``. The sim's sets use 1; the simulated real cell uses
 :data:`REAL_CELL_FOOTPRINT_SCALE` so that every top has room for a real 13 mm-rim cup
 (:func:`top_inradius` is at least 18 mm: 5 mm or more of play around the rim).
+
+``porous_fraction`` makes that share of a scene's objects **porous** (foam, open-cell
+sponge): a cup on its top rests flat but air leaks through, so it never seals
+(:class:`~csar_torchrl.envs.sim.suction.SealCheck`). Porous objects are pale
+(saturation 0.05-0.3, value 0.8-1.0), every other object is saturated (0.6-1.0): the material
+is visible in the colour heightmap and nowhere in the depth one, the case where a policy that
+reads colour can beat one that reads depth alone.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -67,13 +74,15 @@ class ObjectSpec:
     color: tuple[float, float, float, float]
     mass: float = 0.1
     meta: dict = field(default_factory=dict, compare=False)
+    porous: bool = False  # air leaks through its top: a cup never seals on it
 
 
-def _color(rng: np.random.Generator) -> tuple[float, float, float, float]:
-    # Saturated random colours, kept away from the grey table.
+def _color(rng: np.random.Generator, *, porous: bool = False,
+           ) -> tuple[float, float, float, float]:
+    # Saturated random colours, kept away from the grey table; porous ones pale (module doc).
     hue = rng.uniform(0.0, 1.0)
-    sat = rng.uniform(0.6, 1.0)
-    val = rng.uniform(0.6, 1.0)
+    sat = rng.uniform(0.05, 0.3) if porous else rng.uniform(0.6, 1.0)
+    val = rng.uniform(0.8, 1.0) if porous else rng.uniform(0.6, 1.0)
     i = int(hue * 6) % 6
     f = hue * 6 - int(hue * 6)
     p_, q_, t_ = val * (1 - sat), val * (1 - f * sat), val * (1 - (1 - f) * sat)
@@ -188,13 +197,17 @@ def _unseen(rng, k: int, scale: float = 1.0, kind: str | None = None) -> ObjectS
 
 def make_object_specs(
     object_set: str, num_objects: int, rng: np.random.Generator, *, size: float = 0.05,
-    footprint_scale: float = 1.0,
+    footprint_scale: float = 1.0, porous_fraction: float = 0.0,
 ) -> list[ObjectSpec]:
     """``num_objects`` shapes of ``object_set`` (``"cubes"``, ``"cylinders"``, ``"novel"``,
     ``"mixed"``, ``"unseen"``).
 
     ``footprint_scale`` enlarges the tops of every shape but cubes (module doc); the
     random draws do not depend on it, so a seed gives the same scene at every scale.
+    ``porous_fraction`` (in ``[0, 1)``) makes ``round(porous_fraction * num_objects)`` of the
+    objects porous (at least one when it is > 0, never all): pale, and no cup seals on them.
+    They are drawn after the shapes, so a seed gives the same shapes at every fraction; 0
+    draws nothing more.
 
     Examples:
         >>> specs = make_object_specs("novel", 4, np.random.default_rng(0))
@@ -204,13 +217,24 @@ def make_object_specs(
         ['cube_0', 'cylinder_1', 'prism_0', 'cube_3']
         >>> [s.name for s in make_object_specs("unseen", 3, np.random.default_rng(0))]
         ['cross_0', 't_shape_1', 'cross_2']
+        >>> specs = make_object_specs("cubes", 10, np.random.default_rng(0), porous_fraction=0.3)
+        >>> sum(s.porous for s in specs)
+        3
     """
     members = parse_object_set(object_set)
     if num_objects < 1:
         raise ValueError(f"num_objects must be >= 1, got {num_objects}.")
-    if not 0.5 <= footprint_scale <= 3.0:
-        raise ValueError(f"footprint_scale must be in [0.5, 3], got {footprint_scale}; 1 is the "
-                         f"sim's sets, {REAL_CELL_FOOTPRINT_SCALE} the simulated real cell's.")
+    porous_fraction = float(porous_fraction)
+    if not 0.0 <= porous_fraction < 1.0:  # NaN fails too
+        raise ValueError(f"porous_fraction must be in [0, 1), got {porous_fraction}: the share "
+                         "of a scene's objects no cup seals on (0: none; some must seal).")
+    num_porous = 0
+    if porous_fraction > 0:
+        if num_objects < 2:
+            raise ValueError(f"porous_fraction={porous_fraction} with num_objects={num_objects}: "
+                             "a scene needs an object that seals besides a porous one; use "
+                             "num_objects >= 2.")
+        num_porous = min(max(round(porous_fraction * num_objects), 1), num_objects - 1)
     if {"cubes", "cube"} & set(members):
         if not 0.01 <= size <= 0.15:
             raise ValueError(
@@ -231,6 +255,9 @@ def make_object_specs(
         else:  # a single kind; named by the object's index (names stay unique)
             make = _novel if m in NOVEL_KINDS else _unseen
             specs.append(make(rng, k, footprint_scale, kind=m))
+    if num_porous:
+        for k in sorted(rng.choice(num_objects, size=num_porous, replace=False)):
+            specs[k] = replace(specs[k], porous=True, color=_color(rng, porous=True))
     return specs
 
 

@@ -40,6 +40,9 @@ class SimUR5Env(SuctionPickEnv):
             sizes), or ``(lo, hi)``: one scale drawn uniformly per scene (domain
             randomization; ``(1.0, 1.5)`` spans the sim's sizes and the simulated real
             cell's, :data:`~csar_torchrl.envs.objects.REAL_CELL_FOOTPRINT_SCALE`).
+        porous_fraction: share of each scene's objects that are porous: pale, and no cup
+            seals on them (default 0; :mod:`~csar_torchrl.envs.objects`). Their material shows
+            in the colour heightmap only, not in the depth one.
         camera: ``"pinhole"`` (640x480 RGB-D + projection) or ``"orthographic"`` (fast:
             renders the heightmap directly).
         pinhole_camera: a :class:`~csar_torchrl.envs.camera.PinholeCamera` overriding the
@@ -91,6 +94,7 @@ class SimUR5Env(SuctionPickEnv):
         num_objects: int = 10,
         object_size: float = 0.05,
         footprint_scale: float | Sequence[float] = 1.0,
+        porous_fraction: float = 0.0,
         camera: str = "pinhole",
         pinhole_camera: PinholeCamera | None = None,
         motion: str = "physics",
@@ -114,15 +118,15 @@ class SimUR5Env(SuctionPickEnv):
         )
         backend = PyBulletBackend(
             workspace, object_set=object_set, num_objects=num_objects,
-            object_size=object_size, footprint_scale=footprint_scale, camera=camera,
-            pinhole_camera=pinhole_camera,
+            object_size=object_size, footprint_scale=footprint_scale,
+            porous_fraction=porous_fraction, camera=camera, pinhole_camera=pinhole_camera,
             motion=motion, seal=seal, max_motion_steps=max_motion_steps, seed=seed,
         )
         self.config = dict(
             heightmap_size=int(heightmap_size), heightmap_resolution=heightmap_resolution,
             workspace_size=workspace_size, object_set=object_set, num_objects=num_objects,
-            object_size=object_size, footprint_scale=backend.footprint_scale, camera=camera,
-            motion=motion, seed=seed,
+            object_size=object_size, footprint_scale=backend.footprint_scale,
+            porous_fraction=backend.porous_fraction, camera=camera, motion=motion, seed=seed,
         )
         super().__init__(
             backend, reward=reward, max_steps=max_steps,

@@ -113,6 +113,7 @@ _ENV_RULES = {
     "object_size": Float(0, lo_open=True, doc="metres"),
     "footprint_scale": Float(0.5, 3, also=(list, tuple),
                              doc="top enlargement, or [lo, hi] drawn per scene"),
+    "porous_fraction": Float(0, 1, hi_open=True, doc="share of porous objects (never seal)"),
     "reality_gap": Float(0, also=(dict,), doc="RealityGap scale: 0 none, 1 default"),
     "max_steps": Int(1, null=True),
     "max_consecutive_failures": Int(1, null=True),

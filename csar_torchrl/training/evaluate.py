@@ -114,7 +114,8 @@ class PickRecord:
     """One greedy pick: its scene, pixel, outcome and whether it repeated a failed pixel.
 
     With ``ground_truth=True`` (simulated cells) also whether the pixel's centre lay on an
-    object top (``on_object``) and whether the cup truly seals there (``sealable``).
+    object top (``on_object``), on a porous one (``porous``) and whether the cup truly seals
+    there (``sealable``).
     """
 
     scene: int
@@ -125,6 +126,7 @@ class PickRecord:
     retry: bool
     on_object: bool | None = None
     sealable: bool | None = None
+    porous: bool | None = None
 
 
 @dataclass
@@ -165,7 +167,8 @@ class EvalResult:
             truth = {"failures_off_object": sum(not r.on_object for r in failed),
                      "failures_unsealable_on_object": sum(bool(r.on_object) and not r.sealable
                                                           for r in failed),
-                     "failures_sealable": sum(bool(r.sealable) for r in failed)}
+                     "failures_sealable": sum(bool(r.sealable) for r in failed),
+                     "failures_porous": sum(bool(r.porous) for r in failed)}
         return {
             "success": k / n, "wilson95": [lo, hi], "num_picks": n, "successes": k,
             "num_scenes": int(scenes.size), "scene_mean": float(scenes.mean()),
@@ -210,8 +213,8 @@ def evaluate_policy(
         seed_stream: which held-out stream.
         ground_truth: record for each pick whether its pixel was on an object and truly
             sealable (simulated cells only; the summary then splits the failures into off the
-            object / on it but unsealable (an edge, a rim over a step) / sealable (a seal
-            failure, a protective stop, a heightmap error)).
+            object / on it but unsealable (an edge, a rim over a step, a porous top, also
+            counted apart) / sealable (a seal failure, a protective stop, a heightmap error)).
         avoid_failed_radius: deployment-time failure memory (0: off, the plain greedy
             policy). With ``r > 0``, while the scene is unchanged since a failed pick the policy's
             ``"action_value"`` map is masked within ``r`` cells of every failed pixel (``0.5``:
@@ -267,7 +270,8 @@ def evaluate_policy(
                     flags = {}
                     if truth is not None:
                         flags = {"on_object": bool(truth.on_object()[i, j]),
-                                 "sealable": bool(truth.sealable()[i, j])}
+                                 "sealable": bool(truth.sealable()[i, j]),
+                                 "porous": bool(truth.on_porous()[i, j])}
                     step, td = env.step_and_maybe_reset(td)
                     nxt = step.get("next")
                     success = bool(nxt.get("suction_success").reshape(-1)[0])
@@ -328,10 +332,19 @@ class GroundTruthOracle(TensorDictModuleBase):
         self.in_keys = ["depth_heightmap"]
         self.out_keys = ["action"]
 
-    def on_object(self) -> np.ndarray:
-        """bool ``[H, W]``: the cells whose centre lies on an object's top now."""
+    def on_object(self, object_ids: list[int] | None = None) -> np.ndarray:
+        """bool ``[H, W]``: the cells whose centre lies on an object's top now (of
+        ``object_ids``, default all; porous ones included)."""
         return self._world.sealable_cells(rim_radius=1e-5, flatness_tolerance=1.0,
-                                          rim_points=3, workspace=self._workspace)
+                                          rim_points=3, object_ids=object_ids,
+                                          workspace=self._workspace, include_porous=True)
+
+    def on_porous(self) -> np.ndarray:
+        """bool ``[H, W]``: the cells whose centre lies on a porous object's top now."""
+        porous = sorted(self._world.porous_ids())
+        if not porous:
+            return np.zeros(self._workspace.shape, dtype=bool)
+        return self.on_object(porous)
 
     def object_tops(self) -> dict[int, tuple[str, np.ndarray]]:
         """Each object in the workspace: ``body -> (kind, bool [H, W] cells on its top)``.
@@ -342,9 +355,7 @@ class GroundTruthOracle(TensorDictModuleBase):
         """
         out = {}
         for body in self._world.objects_in_workspace():
-            mask = self._world.sealable_cells(rim_radius=1e-5, flatness_tolerance=1.0,
-                                              rim_points=3, object_ids=[body],
-                                              workspace=self._workspace)
+            mask = self.on_object([body])
             if mask.any():
                 spec = self._world.object_specs[body]
                 out[int(body)] = (str(spec.meta.get("kind", spec.name.split("_")[0])), mask)

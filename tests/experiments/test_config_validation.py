@@ -50,6 +50,8 @@ def test_every_recipe_config_and_preset_is_valid(recipe, preset):
     ("agent.augment=perhaps", "agent.augment='perhaps': must be true or false"),
     ("agent.dense_reward_weight=-1", "agent.dense_reward_weight=-1: must be a finite number >= 0"),
     ("+env.sim.reward_map=sometimes", "env.sim.reward_map='sometimes': must be true or false"),
+    ("+env.real.porous_fraction=1.0",
+     "env.real.porous_fraction=1.0: must be a finite number >= 0 and < 1"),
     ("consensus.center_self_weight=1.0",
      "consensus.center_self_weight=1.0: must be a finite number > 0 and < 1"),
     ("consensus.center_self_weight=0.5 consensus.topology=ring",

@@ -462,3 +462,28 @@ def test_pretrain_window_sets_the_level_window_of_the_pretraining_alone():
     pre = _pretraining_config(wide)
     assert pre.metrics.window == 50 and wide.metrics.window == base.metrics.window
     assert _pretrain_parts(pre)["window"] == 50 and _pretrain_parts(pre) != _pretrain_parts(base)
+
+
+def test_porous_cells_defeat_the_depth_heuristic_not_the_oracle():
+    """With porous objects the cell is the same in depth; the oracle (ground truth) never picks
+    one, the depth heuristic does and the summary counts those failures apart. Eval cells keep
+    the run's porous fraction: it is what the cell is, not a training aid."""
+    from csar_torchrl.experiments.frozen_eval import make_eval_env
+
+    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke",
+                              overrides=["+env.sim.porous_fraction=0.5",
+                                         "env.sim.num_objects=6"])
+    env = make_eval_env(cfg, "sim", "cubes")
+    try:
+        assert env.backend.porous_fraction == 0.5
+        kw = dict(num_scenes=4, picks_per_scene=3, ground_truth=True)
+        oracle = evaluate_policy(GroundTruthOracle(env), env, **kw).summary()
+        heur = evaluate_policy(DepthHeuristicPolicy(), env, **kw)
+        s = heur.summary()
+        assert oracle["success"] == 1.0 and oracle["failures_porous"] == 0
+        assert s["failures_porous"] >= 1 and s["success"] < oracle["success"]
+        porous_picks = [r for r in heur.records if r.porous]
+        assert porous_picks and all(r.on_object and not r.sealable and not r.success
+                                    for r in porous_picks)
+    finally:
+        env.close()

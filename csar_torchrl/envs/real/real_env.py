@@ -85,6 +85,8 @@ class RealUR5Env(SuctionPickEnv):
         object_set: the simulated cell's objects: ``"cubes"`` (default), ``"cylinders"``,
             ``"novel"``, ``"unseen"`` (the sim's sets, :mod:`csar_torchrl.envs.objects`);
             simulated only.
+        porous_fraction: share of the simulated cell's objects that are porous (pale; no cup
+            seals on them); simulated only (a real cell's objects are what lies on its table).
         num_objects, object_size: the objects (simulated: created; real: counted) and the cube
             side.
         camera_resolution: simulated camera ``(width, height)``.
@@ -126,6 +128,7 @@ class RealUR5Env(SuctionPickEnv):
         table_height: float = 0.0,
         reality_gap=1.0,
         object_set: str = "cubes",
+        porous_fraction: float = 0.0,
         num_objects: int = 10,
         object_size: float = REAL_CUBE_SIZE,
         camera_resolution: tuple[int, int] = (1280, 720),
@@ -156,6 +159,11 @@ class RealUR5Env(SuctionPickEnv):
                 "reward='clearance' pays a pick by the rim's play on the top, which only a "
                 "simulator knows; a real robot (simulated hardware too) reports success only. "
                 "Use reward='binary' (the default).")
+        if porous_fraction and hardware is not None:
+            raise ValueError(
+                f"porous_fraction={porous_fraction} makes porous objects in a simulated cell "
+                "that this env builds; with hardware= given, the objects are whatever lies in "
+                "that cell (build SimulatedHardware(porous_fraction=...) yourself instead).")
         reset = as_options(ResetOptions, reset)
         workspace = Workspace.for_heightmap(
             workspace_center, heightmap_size=heightmap_size, resolution=heightmap_resolution,
@@ -167,7 +175,7 @@ class RealUR5Env(SuctionPickEnv):
 
             hardware = owned = SimulatedHardware(
                 workspace, reality_gap=reality_gap, object_set=object_set,
-                num_objects=num_objects,
+                porous_fraction=porous_fraction, num_objects=num_objects,
                 object_size=object_size, camera_resolution=camera_resolution, seed=seed,
             )
         if isinstance(hardware, HardwareSource):
@@ -218,7 +226,8 @@ class RealUR5Env(SuctionPickEnv):
         del hardware, owned  # the env keeps only the backend (and the backend only the safe arm)
         self.config = dict(
             heightmap_size=int(heightmap_size), heightmap_resolution=heightmap_resolution,
-            workspace_size=workspace_size, object_set=object_set, num_objects=num_objects,
+            workspace_size=workspace_size, object_set=object_set,
+            porous_fraction=float(porous_fraction), num_objects=num_objects,
             object_size=object_size,
             camera_resolution=tuple(camera_resolution), reset_mode=reset.mode, seed=seed,
             reality_gap=getattr(reality_gap, "scale", reality_gap), dry_run=dry_run,

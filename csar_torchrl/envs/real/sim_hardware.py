@@ -10,7 +10,8 @@ what a real cell would give it:
   heights (``object_set``) whose flat tops a real 13 mm-rim cup seals on: the sim's shapes with
   the tops enlarged by ``footprint_scale`` (default
   :data:`~csar_torchrl.envs.objects.REAL_CELL_FOOTPRINT_SCALE`: every top leaves >= 5 mm of play
-  around the rim);
+  around the rim); with ``porous_fraction``, a share of them porous (pale; no cup seals on
+  them);
 * a 1280x720 RGB-D camera (default) with lens distortion ``(k1, k2, p1, p2, k3)`` — the env gets
   the true intrinsics/distortion, like a factory calibration, and must undistort;
 * Kinect-like depth: noise growing with distance, 1 mm quantisation, missing pixels (random and
@@ -154,13 +155,15 @@ class _Cell:
 
     def __init__(self, workspace: Workspace, gap: RealityGap, *, num_objects: int,
                  object_size: float, object_set: str, seed: int,
-                 footprint_scale: float = REAL_CELL_FOOTPRINT_SCALE):
+                 footprint_scale: float = REAL_CELL_FOOTPRINT_SCALE,
+                 porous_fraction: float = 0.0):
         self.workspace = workspace
         self.gap = gap
         self.num_objects = int(num_objects)
         self.object_size = float(object_size)
         self.object_set = object_set
         self.footprint_scale = float(footprint_scale)
+        self.porous_fraction = float(porous_fraction)
         self.seal = gap.seal_check()
         self.world = PyBulletWorld(workspace)
         self.relayout(seed)
@@ -170,7 +173,8 @@ class _Cell:
         would set the cell up); the arm model starts at home, holding nothing."""
         self.rng = np.random.default_rng(int(seed))
         specs = make_object_specs(self.object_set, self.num_objects, self.rng,
-                                  size=self.object_size, footprint_scale=self.footprint_scale)
+                                  size=self.object_size, footprint_scale=self.footprint_scale,
+                                  porous_fraction=self.porous_fraction)
         self.world.build(specs)
         self.robot = UR5(self.world, motion="kinematic")
         self.scatter_objects()
@@ -414,6 +418,8 @@ class SimulatedHardware(HardwareSource):
             sim's sets (:func:`~csar_torchrl.envs.objects.make_object_specs`).
         footprint_scale: top enlargement of the non-cube shapes (default
             :data:`~csar_torchrl.envs.objects.REAL_CELL_FOOTPRINT_SCALE`; 1 = the sim's sizes).
+        porous_fraction: share of the objects that are porous (pale; no cup seals on them:
+            :func:`~csar_torchrl.envs.objects.make_object_specs`); 0 (default): none.
         num_objects: objects on the table.
         object_size: cube side (default 0.065 m, the paper's real cubes; cubes only).
         camera_resolution: ``(width, height)`` (default 1280x720).
@@ -443,6 +449,7 @@ class SimulatedHardware(HardwareSource):
         num_objects: int = 10,
         object_size: float = REAL_CUBE_SIZE,
         footprint_scale: float = REAL_CELL_FOOTPRINT_SCALE,
+        porous_fraction: float = 0.0,
         camera_resolution: tuple[int, int] = (1280, 720),
         camera_height: float = 0.70,
         fov_y_deg: float = 59.0,
@@ -461,7 +468,8 @@ class SimulatedHardware(HardwareSource):
         self.workspace = workspace
         self.object_set = object_set
         self.cell = _Cell(workspace, gap, num_objects=num_objects, object_size=object_size,
-                          object_set=object_set, seed=seed, footprint_scale=footprint_scale)
+                          object_set=object_set, seed=seed, footprint_scale=footprint_scale,
+                          porous_fraction=porous_fraction)
         cx, cy = workspace.center
         w, h = camera_resolution
         # mounted a little off-centre and tilted, as a real camera on a frame would be

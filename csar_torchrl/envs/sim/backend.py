@@ -61,6 +61,8 @@ class PyBulletBackend(SuctionBackend):
             (:func:`~csar_torchrl.envs.objects.make_object_specs`): a number, or ``(lo, hi)``
             to draw one uniformly per scene (domain randomization of the object sizes, e.g.
             ``(1.0, 1.5)`` spans the sim's sizes and the simulated real cell's).
+        porous_fraction: share of each scene's objects that are porous (pale; no cup seals
+            on them: :func:`~csar_torchrl.envs.objects.make_object_specs`); 0: none.
         camera: ``"pinhole"`` (render RGB-D, project with :mod:`~csar_torchrl.envs.heightmap`)
             or ``"orthographic"`` (render the heightmap directly).
         pinhole_camera: the :class:`~csar_torchrl.envs.camera.PinholeCamera`; default 640x480
@@ -82,6 +84,7 @@ class PyBulletBackend(SuctionBackend):
         num_objects: int = 10,
         object_size: float = 0.05,
         footprint_scale: float | Sequence[float] = 1.0,
+        porous_fraction: float = 0.0,
         camera: str = "pinhole",
         pinhole_camera: PinholeCamera | None = None,
         motion: str = "physics",
@@ -102,9 +105,11 @@ class PyBulletBackend(SuctionBackend):
         self.num_objects = int(num_objects)
         self.object_size = float(object_size)
         self.footprint_scale = _scale_range(footprint_scale)
+        self.porous_fraction = float(porous_fraction)
         for scale in self.footprint_scale:  # validates the set name / size / scale early
             make_object_specs(object_set, self.num_objects, np.random.default_rng(0),
-                              size=self.object_size, footprint_scale=scale)
+                              size=self.object_size, footprint_scale=scale,
+                              porous_fraction=self.porous_fraction)
         self.camera_mode = camera
         self.pinhole_camera = pinhole_camera or PinholeCamera.top_down(
             center=workspace.center, height=workspace.table_z + 0.6
@@ -139,7 +144,8 @@ class PyBulletBackend(SuctionBackend):
         # a fixed scale draws nothing: its scenes are those of the sets without the option
         scale = lo if lo == hi else float(self._rng.uniform(lo, hi))
         specs = make_object_specs(self.object_set, self.num_objects, self._rng,
-                                  size=self.object_size, footprint_scale=scale)
+                                  size=self.object_size, footprint_scale=scale,
+                                  porous_fraction=self.porous_fraction)
         self.world.build(specs)
         self.robot.reset()
         self._dropped = 0

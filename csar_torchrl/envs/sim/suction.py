@@ -10,7 +10,9 @@ Rule (both must hold; any contact alone never attaches):
    along the axis differ from the centre's by at most ``flatness_tolerance`` (no edge, step or
    gap under the rim; a leaking rim cannot hold vacuum).
 
-The table is not an object: a seal on the bare table never picks anything.
+The table is not an object: a seal on the bare table never picks anything, and neither does
+one on a porous object (:attr:`~csar_torchrl.envs.objects.ObjectSpec.porous`: the rim rests
+flat, air leaks through the top).
 """
 
 from __future__ import annotations
@@ -125,6 +127,9 @@ class SealCheck:
                               rim_deviation=deviation)
         if center_body not in object_ids:
             return SealResult(False, center_body, "sealed on the table, not an object",
+                              normal_angle_deg=angle, rim_deviation=deviation)
+        if center_body in world.porous_ids():
+            return SealResult(False, center_body, "porous top: air leaks through",
                               normal_angle_deg=angle, rim_deviation=deviation)
         return SealResult(True, center_body, "sealed", normal_angle_deg=angle,
                           rim_deviation=deviation)

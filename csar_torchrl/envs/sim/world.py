@@ -238,6 +238,10 @@ class PyBulletWorld:
             self._top_faces[body] = top_faces(self.object_specs[body])
         return self._top_faces[body]
 
+    def porous_ids(self) -> set[int]:
+        """The objects no cup seals on (:attr:`~csar_torchrl.envs.objects.ObjectSpec.porous`)."""
+        return {b for b, spec in self.object_specs.items() if spec.porous}
+
     def objects_in_workspace(self) -> list[int]:
         """Objects whose centre lies inside the workspace rectangle, below its top."""
         out = []
@@ -251,25 +255,30 @@ class PyBulletWorld:
     def sealable_cells(
         self, *, rim_radius: float, flatness_tolerance: float, rim_points: int = 12,
         object_ids: list[int] | None = None, workspace: Workspace | None = None,
+        include_porous: bool = False,
     ) -> np.ndarray:
         """Ground truth: the heightmap cells whose centre a cup of ``rim_radius`` seals on.
 
         A cell is sealable when vertical rays at its centre and at ``rim_points`` points of the
         rim circle around it all hit the same object (not the table) and the rim heights differ
         from the centre's by at most ``flatness_tolerance`` -- the rim rule of
-        :class:`~csar_torchrl.envs.sim.suction.SealCheck` on flat tops. For oracles, diagnostics
-        and the sim's dense reward map (:meth:`sealable_bodies`); no policy observes it.
+        :class:`~csar_torchrl.envs.sim.suction.SealCheck` on flat tops. A porous object
+        (:attr:`~csar_torchrl.envs.objects.ObjectSpec.porous`) seals nowhere, unless
+        ``include_porous`` asks for the geometry alone (which cells lie on an object's top).
+        For oracles, diagnostics and the sim's dense reward map (:meth:`sealable_bodies`); no
+        policy observes it.
 
         Returns:
             bool ``[H, W]`` over ``workspace`` (default: the world's own grid).
         """
         return self.sealable_bodies(rim_radius=rim_radius, flatness_tolerance=flatness_tolerance,
                                     rim_points=rim_points, object_ids=object_ids,
-                                    workspace=workspace) >= 0
+                                    workspace=workspace, include_porous=include_porous) >= 0
 
     def sealable_bodies(
         self, *, rim_radius: float, flatness_tolerance: float, rim_points: int = 12,
         object_ids: list[int] | None = None, workspace: Workspace | None = None,
+        include_porous: bool = False,
     ) -> np.ndarray:
         """:meth:`sealable_cells`, naming the object: int64 ``[H, W]``, the body a cup at the
         cell's centre seals on, ``-1`` where it seals on none."""
@@ -281,6 +290,8 @@ class PyBulletWorld:
         cx, cy = (x0 + (jj + 0.5) * res).ravel(), (y0 + (ii + 0.5) * res).ravel()
         top, bottom = z1 + 0.05, z0 - 0.01
         objects = set(self.object_ids if object_ids is None else object_ids)
+        if not include_porous:
+            objects -= self.porous_ids()
 
         def cast(xs, ys):
             bodies, zs = np.empty(len(xs), np.int64), np.empty(len(xs))

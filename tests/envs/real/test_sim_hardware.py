@@ -139,3 +139,32 @@ def test_robot_reset_puts_every_object_back_from_the_bin(object_set):
         assert put >= 9 and env.backend.bin_pick_failures == 0
     finally:
         env.close()
+
+
+def test_porous_objects_never_seal_in_the_simulated_real_cell():
+    """The cell's strict cup on a porous cube: no seal (and no seal failure to blame: they are
+    off); on its solid twin, a seal. A real robot's objects are what lies on its table, so the
+    env refuses to make porous ones over hardware it did not build."""
+    from csar_torchrl.envs.real.sim_hardware import RealityGap
+
+    hw = SimulatedHardware(WS, camera_resolution=(320, 180), num_objects=2, seed=4,
+                           porous_fraction=0.5, reality_gap=RealityGap(seal_failure_prob=0.0))
+    env = RealUR5Env.fast(hardware=hw, num_objects=2)
+    try:
+        world = hw.cell.world
+        (porous,) = world.porous_ids()
+        for body in sorted(world.object_ids, key=lambda b: b != porous):  # the porous one first
+            td = env.reset()
+            i, j = WS.world_to_pixel(*world.object_position(body)[:2])
+            td["action"] = torch.tensor(int(i) * 64 + int(j))
+            assert bool(env.step(td)["next", "suction_success"]) == (body != porous)
+        with pytest.raises(ValueError, match="porous_fraction=0.5 makes porous objects"):
+            RealUR5Env.fast(hardware=hw, num_objects=2, porous_fraction=0.5)
+    finally:
+        env.close()
+    env = RealUR5Env.fast(num_objects=3, porous_fraction=0.34)  # the env builds the cell
+    try:
+        assert len(env.backend.gripper.cell.world.porous_ids()) == 1
+        assert env.config["porous_fraction"] == 0.34
+    finally:
+        env.close()

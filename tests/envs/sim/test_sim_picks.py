@@ -112,3 +112,46 @@ def test_dropped_objects_leave_workspace_and_robot_returns_home(small_env):
     assert not env.workspace.contains(*env.backend.world.object_position(out.object_id)[:2])
     tip, _ = env.backend.robot.tip_pose()
     np.testing.assert_allclose(tip, env.backend.robot.home_position, atol=2e-3)
+
+
+def test_porous_objects_never_seal_though_their_tops_are_flat():
+    """A porous cube's top passes every geometric part of the seal rule (flat, one body,
+    rays from PyBullet) and still never holds; its solid twin does. The colour heightmap shows
+    the difference, the depth heightmap does not."""
+    import colorsys
+
+    env = SimUR5Env(heightmap_size=64, heightmap_resolution=0.007, camera="orthographic",
+                    motion="kinematic", num_objects=4, porous_fraction=0.5, seed=3)
+    try:
+        td = env.reset()
+        world, seal = env.backend.world, env.backend.seal
+        porous = world.porous_ids()
+        assert len(porous) == 2
+        kw = dict(rim_radius=seal.rim_radius, flatness_tolerance=seal.flatness_tolerance)
+        geometry = world.sealable_bodies(**kw, include_porous=True)
+        sealable = world.sealable_bodies(**kw)
+        assert set(np.unique(geometry[geometry >= 0])) == set(world.object_ids)
+        assert set(np.unique(sealable[sealable >= 0])) == set(world.object_ids) - porous
+        depth = td["depth_heightmap"][0].numpy()
+        color = td["color_heightmap"].permute(1, 2, 0).numpy() / 255.0
+        heights = {}
+        for body in world.object_ids:
+            cells = np.argwhere(geometry == body)
+            i, j = cells[len(cells) // 2]
+            sat = colorsys.rgb_to_hsv(*color[i, j])[1]
+            assert (sat < 0.35) if body in porous else (sat > 0.5), (body, sat)
+            heights[body] = float(np.median(depth[geometry == body]))
+        assert all(abs(h - 0.05) < 0.005 for h in heights.values())  # the same in depth
+        for body in world.object_ids:  # the most central cell of each top
+            cells = np.argwhere(geometry == body)
+            i, j = cells[np.argmin(np.linalg.norm(cells - cells.mean(axis=0), axis=1))]
+            x, y, _ = env.workspace.pixel_to_world(int(i), int(j), 0.0)
+            out = _pick_world(env, x, y)
+            assert out.success == (body not in porous), (body, out.info)
+            if body in porous:
+                assert out.info["seal"] == "porous top: air leaks through"
+            else:  # the same scene again for the next pick (the picked cube back in place)
+                env.set_seed(3)
+                env.reset()
+    finally:
+        env.close()
