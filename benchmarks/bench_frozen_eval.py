@@ -19,6 +19,11 @@
     python benchmarks/bench_frozen_eval.py seal --run runs/bench_frozen_eval/seed0-default ...
     # where each greedy pick lands on a cell (ground truth): kind, rim play, pixels to a seal
     python benchmarks/bench_frozen_eval.py misses --run runs/bench_frozen_eval/seed0-default
+    # cells with porous objects (pale, never seal): baselines, and runs trained with or without
+    python benchmarks/bench_frozen_eval.py porous --baselines \
+        --override +env.sim.porous_fraction=0.3 --override +env.real.porous_fraction=0.2
+    python benchmarks/bench_frozen_eval.py porous --run runs/bench_frozen_eval/seed0-porous \
+        --override +env.sim.porous_fraction=0.3 --override +env.real.porous_fraction=0.2
     # another reality gap: its runs (real cells only) and its baselines
     python benchmarks/bench_frozen_eval.py train --seed 0 --robots real --policies real \
         --override env.real.reality_gap=2 --variant gap_2
@@ -66,6 +71,7 @@ from frozen_eval_studies import (  # noqa: E402  (a sibling module of this scrip
     format_gap_parts,
     format_gap_sweep,
     format_misses,
+    format_porous,
     format_seal,
     format_self_weight,
     gap_parts_study,
@@ -73,6 +79,7 @@ from frozen_eval_studies import (  # noqa: E402  (a sibling module of this scrip
     paired_differences,
     plot_gap_sweep,
     plot_self_weight,
+    porous_study,
     reality_gap_sweep,
     seal_study,
     self_weight_study,
@@ -277,6 +284,37 @@ def seal(args) -> None:
                + f" --object-sets {args.object_sets}"
                + f" --seed-stream {args.seed_stream}", res, seed_stream=args.seed_stream,
                agreement_with_heuristic=agreement)
+
+
+def porous(args) -> None:
+    """Cells with porous objects (``--override +env.sim.porous_fraction=F`` and/or
+    ``+env.real.porous_fraction=F``: pale objects no cup seals on, the same in depth): finished
+    runs' frozen real agents (trained with porous objects or without) as they are and behind
+    the seal filter, and with ``--baselines`` random, the depth heuristic, the oracle and a
+    random Q map behind the filter; ``--memory r``: all greedy with failure memory."""
+    cfg = _cfg(args.override)
+    if not any(float(cfg.env[k].get("porous_fraction", 0.0)) > 0 for k in ("sim", "real")):
+        raise SystemExit("porous: no porous cell; pass --override +env.sim.porous_fraction=0.3 "
+                         "and/or --override +env.real.porous_fraction=0.2.")
+    policies = dict(make_baselines()) if args.baselines else {}
+    if args.baselines:
+        policies["random + seal filter"] = _random_sealed(args.margin)
+    for r in (Path(r) for r in args.run):
+        trained = r.name.split("-", 1)[1] if "-" in r.name else "default"
+        policies[f"csar real (frozen), trained: {trained}, {r.name}"] = load_policy(r, "real")
+        policies[f"csar real (frozen) + seal filter, trained: {trained}, {r.name}"] = (
+            lambda env, r=r: load_policy(r, "real", seal_rim_radius=cell_rim_radius(env),
+                                         seal_margin=args.margin))
+    cells = dict(CELLS, robots=tuple(args.robots.split(",")))
+    res = evaluate_cells(policies, cfg, ground_truth=True, avoid_failed_radius=args.memory,
+                         progress=print, **cells)
+    _save_part(f"porous{args.tag}.json", "porous" + "".join(f" --override {o}" for o in
+                                                            args.override)
+               + " ".join(["", *(f"--run {r}" for r in args.run)]).rstrip()
+               + (" --baselines" if args.baselines else "")
+               + f" --memory {args.memory:g} --margin {args.margin:g} --robots {args.robots}",
+               res, overrides=list(args.override), avoid_failed_radius=args.memory,
+               seal_margin=args.margin)
 
 
 class _UniformQ(torch.nn.Module):
@@ -689,6 +727,7 @@ def report(args) -> None:
     diagnoses = {k: parts.pop(k) for k in list(parts) if k.startswith("diagnose-")}
     misses_parts = {k: parts.pop(k) for k in list(parts) if k.startswith("misses-")}
     seal = seal_study({k: parts.pop(k) for k in list(parts) if k.startswith("seal")})
+    porous_cells = porous_study({k: parts.pop(k) for k in list(parts) if k.startswith("porous")})
     by_kind = {pol: row for k in [k for k in parts if k.startswith("kinds")]
                for pol, row in parts.pop(k)["results"].items()}
     table: dict[str, dict] = {}
@@ -720,8 +759,9 @@ def report(args) -> None:
         seeds_summary[f"online steps to 80 %, {key}"] = {
             str(p["seed"]): p["online_steps_to_threshold"].get("real") for p in ps}
     previous = tuple(k for k in variants if k.startswith("previous default"))
-    # other reality gaps are other cells: they are paired with their own sim-to-real, below
-    other_cells = previous + tuple(k for k in variants if k.startswith("gap_"))
+    # other reality gaps are other cells: they are paired with their own sim-to-real, below;
+    # runs on porous objects are scored on porous cells (the `porous` part)
+    other_cells = previous + tuple(k for k in variants if k.startswith(("gap_", "porous")))
     paired = {**paired_differences(variants, only=tuple(k for k in variants
                                                         if k not in other_cells)),
               **paired_differences(variants, baseline=PREVIOUS_DEFAULT,
@@ -763,6 +803,9 @@ def report(args) -> None:
     if seal:
         md += ("\n\nThe frozen real agents restricted to the cells where the cup has room "
                "(SealFilter):\n\n" + format_seal(seal))
+    if porous_cells:
+        md += ("\n\nCells with porous objects (pale, never seal; the same in depth):\n\n"
+               + format_porous(porous_cells))
     if unseen_table:
         md += "\n\nShapes no agent trained on (crosses, T-shapes):\n\n" + format_table(unseen_table)
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -774,7 +817,7 @@ def report(args) -> None:
         "misses": {k: {pol: {kk: vv for kk, vv in r.items() if kk != "picks"}
                        for pol, r in v["results"].items()} for k, v in misses_parts.items()},
         "reality_gap_sweep": sweep, "self_weight_study": self_weight,
-        "exploration_study": exploration, "seal_filter": seal,
+        "exploration_study": exploration, "seal_filter": seal, "porous_cells": porous_cells,
         "gap_parts": gap_parts,
         "best_pixel_sealable_by_kind": by_kind,
         "parts": parts,
@@ -837,6 +880,15 @@ def main() -> None:
     qf.add_argument("--robots", default="real")
     qf.add_argument("--d4", action="store_true", help="filter the D4-averaged map")
     qf.add_argument("--tag", default="", help="suffix of the part file")
+    po = sub.add_parser("porous")
+    po.add_argument("--override", action="append", default=[],
+                    help="the cells, e.g. +env.sim.porous_fraction=0.3")
+    po.add_argument("--run", action="append", default=[])
+    po.add_argument("--baselines", action="store_true")
+    po.add_argument("--memory", type=float, default=0, help="failure-memory radius, cells")
+    po.add_argument("--margin", type=float, default=0.0035, help="seal filter margin, metres")
+    po.add_argument("--robots", default="sim,real")
+    po.add_argument("--tag", default="", help="suffix of the part file")
     sub.add_parser("bottleneck")
     st = sub.add_parser("start")
     st.add_argument("--override", action="append", default=[])
@@ -870,7 +922,8 @@ def main() -> None:
     {"baselines": baselines, "train": train_run, "diagnose": diagnose,
      "reset": reset_count, "report": report, "memory": memory, "unseen": unseen,
      "bottleneck": bottleneck, "d4": d4, "start": start, "kinds": kinds,
-     "gap-parts": gap_parts, "qfilter": qfilter, "misses": misses, "seal": seal}[args.cmd](args)
+     "gap-parts": gap_parts, "qfilter": qfilter, "misses": misses, "seal": seal,
+     "porous": porous}[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -470,3 +470,53 @@ def format_seal(study: dict) -> str:
                                  f"{a['no_cell_with_room']:.2f} |")
         lines.append("")
     return "\n".join(lines)
+
+
+def porous_study(porous_parts: dict) -> dict:
+    """Parts of ``bench_frozen_eval.py porous``, merged per failure-memory radius: the
+    baselines as they are, the runs' agents grouped by what they trained on (mean and worst over
+    the runs, whichever parts they were scored in), per cell, with the share of each policy's
+    picks that failed on a porous top."""
+    groups: dict[str, dict[str, list[dict]]] = {}
+    commands: dict[str, list] = {}
+    for part in porous_parts.values():
+        radius = f"r={part.get('avoid_failed_radius', 0):g}"
+        commands.setdefault(radius, []).append(part.get("command"))
+        for pol, row in part["results"].items():
+            label = pol.rsplit(", ", 1)[0] if pol.startswith("csar ") else pol
+            groups.setdefault(radius, {}).setdefault(label, []).append(row)
+    out = {}
+    for radius, by_label in groups.items():
+        rows = {}
+        for label, rs in by_label.items():
+            rows[label] = {c: {
+                "mean": float(np.mean([r[c]["success"] for r in rs])),
+                "min": float(np.min([r[c]["success"] for r in rs])), "n": len(rs),
+                "porous_failures": float(np.mean([r[c].get("failures_porous", 0)
+                                                  / r[c]["num_picks"] for r in rs]))}
+                for c in rs[0]}
+        out[radius] = {"rows": rows, "commands": commands[radius]}
+    return out
+
+
+def format_porous(study: dict) -> str:
+    """The porous-object study as markdown: success mean (worst over runs) and, in brackets,
+    the share of picks that failed on a porous top."""
+    lines = []
+    for radius, s in sorted(study.items()):
+        cells = list(dict.fromkeys(c for row in s["rows"].values() for c in row))
+        lines += [f"failure memory {radius}: success mean (worst) [picks failed on a porous "
+                  "top]", "", "| policy | " + " | ".join(cells) + " |",
+                  "|---" * (len(cells) + 1) + "|"]
+        for label, row in s["rows"].items():
+            vals = []
+            for c in cells:
+                v = row.get(c)
+                vals.append("" if v is None else
+                            f"{v['mean']:.2f}" + (f" ({v['min']:.2f})" if v["n"] > 1 else "")
+                            + f" [{v['porous_failures']:.2f}]")
+            lines.append(f"| {label}" + (f" ({next(iter(row.values()))['n']} runs)"
+                                          if next(iter(row.values()))["n"] > 1 else "")
+                         + " | " + " | ".join(vals) + " |")
+        lines.append("")
+    return "\n".join(lines)

@@ -6,6 +6,7 @@
     python recipes/evaluate_policy.py preset=smoke                         # < 1 min
     python recipes/evaluate_policy.py run_dir=... d4_average=true avoid_failed_radius=2
     python recipes/evaluate_policy.py run_dir=... seal_rim_radius=cell   # + the seal filter
+    python recipes/evaluate_policy.py run_dir=... porous_fraction=0.3    # porous objects in the cells
 
 Every policy (the run's agent, loaded with ``load_policy``: BatchNorm in eval mode, greedy, no
 learning; uniform random; the depth heuristic; the ground-truth oracle) picks on the same
@@ -34,6 +35,19 @@ from csar_torchrl.training.evaluate import make_baselines
 CSAR_CONFIG = Path(__file__).resolve().parent / "config" / "csar"
 
 
+def with_porous_cells(env_cfg, fraction) -> DictConfig:
+    """A copy of ``env_cfg`` whose sim and real cells make ``fraction`` of their objects
+    porous."""
+    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) \
+            or not 0 <= fraction < 1:
+        raise ValueError(f"porous_fraction must be null or a number in [0, 1), got {fraction!r}.")
+    env_cfg = OmegaConf.create(OmegaConf.to_container(env_cfg, resolve=True))
+    for kind in ("sim", "real"):
+        if kind in env_cfg.env:
+            env_cfg.env[kind].porous_fraction = float(fraction)
+    return env_cfg
+
+
 @hydra.main(config_path="config/evaluate_policy", config_name="config", version_base=None)
 def main(cfg: DictConfig) -> None:
     torch.set_num_threads(int(cfg.num_threads))
@@ -58,6 +72,8 @@ def main(cfg: DictConfig) -> None:
     else:
         env_cfg = compose_csar_config(CSAR_CONFIG, preset=cfg.csar_preset)
         out = Path(cfg.out_dir or "runs/evaluate_policy")
+    if cfg.porous_fraction is not None:
+        env_cfg = with_porous_cells(env_cfg, cfg.porous_fraction)
     policies.update(make_baselines(list(cfg.baselines)))
     res = evaluate_cells(policies, env_cfg, robots=list(cfg.cells),
                          object_sets=list(cfg.object_sets), num_scenes=int(cfg.num_scenes),

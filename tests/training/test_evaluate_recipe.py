@@ -51,3 +51,18 @@ def test_evaluate_policy_recipe_refuses_a_seal_radius_that_is_not_a_length(tmp_p
     proc, _ = _evaluate(tmp_path, "seal_rim_radius=13mm")
     assert proc.returncode != 0
     assert "seal_rim_radius must be null, 'cell' or the cup's rim radius" in proc.stderr
+
+
+def test_evaluate_policy_recipe_on_porous_cells(tmp_path):
+    proc, out = _evaluate(tmp_path, "object_sets=[cubes]", "baselines=[oracle,heuristic]",
+                          "porous_fraction=0.5", "num_scenes=6", "picks_per_scene=3")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    res = json.loads((out / "eval.json").read_text())["results"]
+    # the oracle knows which cubes are porous; the depth heuristic sees them as any other
+    assert res["oracle"]["sim/cubes"]["success"] == 1.0
+    heuristic = res["heuristic"]["sim/cubes"]
+    assert heuristic["success"] < 1.0 and heuristic["retries"] > 0
+    (tmp_path / "bad").mkdir()
+    proc, _ = _evaluate(tmp_path / "bad", "porous_fraction=1.5")
+    assert proc.returncode != 0
+    assert "porous_fraction must be null or a number in [0, 1), got 1.5" in proc.stderr

@@ -15,6 +15,8 @@ seal_rim_radius: null     # metres: the net's best cell among those where a cup 
                           # the real cell's cup); cell: each simulated cell's own cup; null: off
 seal_margin: 0.0035       # room beyond the rim (metres; chosen on seed_stream 1, docs/results.md)
 cells: [sim, real]        # env kinds: the run's env.sim / env.real
+porous_fraction: null     # null: the cells' own; a number: that share of every cell's objects
+                          # porous (pale, never seal; docs/environment.md), e.g. 0.3
 object_sets: [cubes, cylinders, novel]
 baselines: [random, heuristic, oracle]
 num_scenes: 20            # held-out scenes per cell ...
