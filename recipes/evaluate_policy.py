@@ -6,7 +6,7 @@
     python recipes/evaluate_policy.py preset=smoke                         # < 1 min
     python recipes/evaluate_policy.py run_dir=... d4_average=true avoid_failed_radius=2
     python recipes/evaluate_policy.py run_dir=... seal_rim_radius=cell   # + the seal filter
-    python recipes/evaluate_policy.py run_dir=... porous_fraction=0.3    # porous objects in the cells
+    python recipes/evaluate_policy.py run_dir=... porous_fraction=0.3    # porous objects
 
 Every policy (the run's agent, loaded with ``load_policy``: BatchNorm in eval mode, greedy, no
 learning; uniform random; the depth heuristic; the ground-truth oracle) picks on the same
