@@ -31,6 +31,12 @@ def test_every_recipe_config_and_preset_is_valid(recipe, preset):
     validate_recipe_config(recipe, _compose(recipe, f"preset={preset}"))
 
 
+def test_porous_cell_option_is_valid_and_reaches_both_cells():
+    cfg = _compose("csar", "preset=smoke", "+cell=porous")
+    validate_recipe_config("csar", cfg)
+    assert cfg.env.sim.porous_fraction == 0.3 and cfg.env.real.porous_fraction == 0.2
+
+
 @pytest.mark.parametrize("override, message", [
     ("checkpoint.every=0", "checkpoint.every=0: must be an integer >= 1"),
     ("total_steps=-5", "total_steps=-5: must be an integer >= 0"),
