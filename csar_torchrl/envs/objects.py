@@ -224,6 +224,9 @@ def make_object_specs(
     members = parse_object_set(object_set)
     if num_objects < 1:
         raise ValueError(f"num_objects must be >= 1, got {num_objects}.")
+    if not 0.5 <= footprint_scale <= 3.0:
+        raise ValueError(f"footprint_scale must be in [0.5, 3], got {footprint_scale}; 1 is the "
+                         f"sim's sets, {REAL_CELL_FOOTPRINT_SCALE} the simulated real cell's.")
     porous_fraction = float(porous_fraction)
     if not 0.0 <= porous_fraction < 1.0:  # NaN fails too
         raise ValueError(f"porous_fraction must be in [0, 1), got {porous_fraction}: the share "
