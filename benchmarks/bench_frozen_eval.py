@@ -308,11 +308,12 @@ def porous(args) -> None:
     cells = dict(CELLS, robots=tuple(args.robots.split(",")))
     res = evaluate_cells(policies, cfg, ground_truth=True, avoid_failed_radius=args.memory,
                          progress=print, **cells)
-    _save_part(f"porous{args.tag}.json", "porous" + "".join(f" --override {o}" for o in
-                                                            args.override)
-               + " ".join(["", *(f"--run {r}" for r in args.run)]).rstrip()
+    _save_part(f"porous{args.tag}.json", "porous"
+               + "".join(f" --override {o}" for o in args.override)
+               + "".join(f" --run {r}" for r in args.run)
                + (" --baselines" if args.baselines else "")
-               + f" --memory {args.memory:g} --margin {args.margin:g} --robots {args.robots}",
+               + f" --memory {args.memory:g} --margin {args.margin:g} --robots {args.robots}"
+               + (f" --tag={args.tag}" if args.tag else ""),
                res, overrides=list(args.override), avoid_failed_radius=args.memory,
                seal_margin=args.margin)
 
