@@ -47,6 +47,8 @@ EXPLORATION_ROWS = (
     ("local_1.0_fp", "local_1.0, sim tops drawn 1.0-1.5x per scene (pre-training too)", None),
     ("local_0.5_sims_hard", "sims: half local, CSAR on 3 L-shapes + 2 stepped blocks of 10; "
      "real: uniform", "start-0.5-local0.5"),
+    ("local_0.5_sims_hard_w0.55", "local_0.5_sims_hard, each sim keeps 0.85 of itself "
+     "(w = 0.55)", "start-0.5-local0.5"),
     ("topology_empty", "no consensus (every agent alone from the same start)", "default"),
     ("dense1", "sims: dense ground-truth reward maps, weight 1 (pre-training too)",
      "start-0.5-dense1"),
