@@ -269,9 +269,10 @@ def evaluate_policy(
                     i, j = divmod(action, w)
                     flags = {}
                     if truth is not None:
-                        flags = {"on_object": bool(truth.on_object()[i, j]),
+                        tops = truth.top_bodies()  # one ray sweep for both flags
+                        flags = {"on_object": bool(tops[i, j] >= 0),
                                  "sealable": bool(truth.sealable()[i, j]),
-                                 "porous": bool(truth.on_porous()[i, j])}
+                                 "porous": bool(truth.on_porous(tops)[i, j])}
                     step, td = env.step_and_maybe_reset(td)
                     nxt = step.get("next")
                     success = bool(nxt.get("suction_success").reshape(-1)[0])
@@ -332,19 +333,22 @@ class GroundTruthOracle(TensorDictModuleBase):
         self.in_keys = ["depth_heightmap"]
         self.out_keys = ["action"]
 
-    def on_object(self, object_ids: list[int] | None = None) -> np.ndarray:
-        """bool ``[H, W]``: the cells whose centre lies on an object's top now (of
-        ``object_ids``, default all; porous ones included)."""
-        return self._world.sealable_cells(rim_radius=1e-5, flatness_tolerance=1.0,
-                                          rim_points=3, object_ids=object_ids,
-                                          workspace=self._workspace, include_porous=True)
+    def top_bodies(self) -> np.ndarray:
+        """int64 ``[H, W]``: the object whose top each cell's centre lies on now (``-1``: none;
+        porous ones included)."""
+        return self._world.sealable_bodies(rim_radius=1e-5, flatness_tolerance=1.0,
+                                           rim_points=3, workspace=self._workspace,
+                                           include_porous=True)
 
-    def on_porous(self) -> np.ndarray:
-        """bool ``[H, W]``: the cells whose centre lies on a porous object's top now."""
-        porous = sorted(self._world.porous_ids())
-        if not porous:
-            return np.zeros(self._workspace.shape, dtype=bool)
-        return self.on_object(porous)
+    def on_object(self) -> np.ndarray:
+        """bool ``[H, W]``: the cells whose centre lies on an object's top now."""
+        return self.top_bodies() >= 0
+
+    def on_porous(self, tops: np.ndarray | None = None) -> np.ndarray:
+        """bool ``[H, W]``: the cells whose centre lies on a porous object's top now
+        (``tops``: a :meth:`top_bodies` map already cast)."""
+        tops = self.top_bodies() if tops is None else tops
+        return np.isin(tops, sorted(self._world.porous_ids()))
 
     def object_tops(self) -> dict[int, tuple[str, np.ndarray]]:
         """Each object in the workspace: ``body -> (kind, bool [H, W] cells on its top)``.
@@ -353,9 +357,9 @@ class GroundTruthOracle(TensorDictModuleBase):
         ``"l_shape"``, ``"stepped"``, ...); objects hidden from the camera have no cells and are
         left out.
         """
-        out = {}
+        out, tops = {}, self.top_bodies()
         for body in self._world.objects_in_workspace():
-            mask = self.on_object([body])
+            mask = tops == body
             if mask.any():
                 spec = self._world.object_specs[body]
                 out[int(body)] = (str(spec.meta.get("kind", spec.name.split("_")[0])), mask)
