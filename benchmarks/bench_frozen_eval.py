@@ -2,9 +2,12 @@
 
     # baselines (random, depth heuristic, ground-truth oracle) on every cell, 100 picks a cell
     python benchmarks/bench_frozen_eval.py baselines
-    # one default recipes/csar.py run (seed s) with frozen eval every 50 steps, then the table of
+    # one run of the studies' reference config (REFERENCE: the recipe's default until
+    # 2026-12-17) plus overrides (seed s) with frozen eval every 50 steps, then the table of
     # its frozen real / sim0 agents and of the pre-trained start on every cell
     python benchmarks/bench_frozen_eval.py train --seed 0 [--override agent.lr=1e-3 ...]
+    # the same on the recipe's default as it is (variants recipe_*, paired with recipe_default)
+    python benchmarks/bench_frozen_eval.py train --base recipe --seed 0 --variant recipe_default
     # why the frozen real agent fails: off the object / on it but unsealable / sealable
     python benchmarks/bench_frozen_eval.py diagnose --run runs/bench_frozen_eval/seed0
     # the real cell's robot reset: bin picks that fail (objects that never come back)
@@ -72,6 +75,7 @@ from frozen_eval_studies import (  # noqa: E402  (a sibling module of this scrip
     format_gap_sweep,
     format_misses,
     format_porous,
+    format_recipe_pairs,
     format_seal,
     format_self_weight,
     gap_parts_study,
@@ -97,8 +101,24 @@ CELLS = dict(robots=("sim", "real"), object_sets=("cubes", "cylinders", "novel")
              num_scenes=20, picks_per_scene=5)
 
 
-def _cfg(overrides):
-    return compose_csar_config(CSAR_CONFIG, preset="default", overrides=list(overrides))
+#: The studies' reference config: every ``train`` and ``start`` part is trained on it plus its
+#: own overrides (``--base reference``, the default), so each committed part's command still
+#: reproduces it. It is the recipe's default until 2026-12-17: every agent explores uniformly
+#: and the sims train on ``mixed``, the scenes they pre-train on. The recipe's default since is
+#: the variant ``local_0.5_sims_hard`` (docs/results.md); ``--base recipe`` composes the
+#: recipe's default as it is, for studies paired with its own runs (variants ``recipe_*``,
+#: paired with ``recipe_default``: runs on one machine, from one pre-training).
+REFERENCE = {"agent.explore_local_fraction": 0.0, "real_agent": {},
+             "env.sim.object_set": "mixed", "pretrain.env_sim": {}}
+#: the reference variant whose config is the recipe's default (``recipe_default``'s twin)
+RECIPE_DEFAULT = "local_0.5_sims_hard"
+
+
+def _cfg(overrides, base: str = "reference"):
+    if base not in ("reference", "recipe"):
+        raise ValueError(f"--base {base!r}: choose reference (the studies' config) or recipe.")
+    return compose_csar_config(CSAR_CONFIG, preset="default", overrides=list(overrides),
+                               replace=REFERENCE if base == "reference" else None)
 
 
 def _finished_runs(paths) -> tuple[list[Path], object]:
@@ -146,8 +166,11 @@ def baselines(args) -> None:
 def train_run(args) -> None:
     from csar_torchrl.experiments.experiment import ensure_pretrained, train
 
-    cfg = _cfg(args.override)
+    cfg = _cfg(args.override, args.base)
     torch.set_num_threads(1)
+    if args.base == "recipe" and not args.variant.startswith("recipe_"):
+        raise SystemExit("train --base recipe: name the variant recipe_<name> (the report pairs "
+                         "those with recipe_default, the recipe's default trained the same way).")
     tag = f"seed{args.seed}" + (f"-{args.variant}" if args.variant else
                                  "" if not args.override else "-" + "-".join(args.override))
     run = Path(args.runs) / tag
@@ -181,11 +204,12 @@ def train_run(args) -> None:
                          **dict(CELLS, robots=tuple(args.robots.split(","))))
     write_json(PARTS / f"train-{tag}.json", {
         "command": "python benchmarks/bench_frozen_eval.py train --seed "
-                   f"{args.seed}" + "".join(f" --override {o}" for o in args.override)
+                   f"{args.seed}" + (" --base recipe" if args.base == "recipe" else "")
+                   + "".join(f" --override {o}" for o in args.override)
                    + (f" --variant {args.variant}" if args.variant else "")
                    + (f" --policies {args.policies}" if args.policies != POLICIES else "")
                    + (f" --robots {args.robots}" if args.robots != "sim,real" else ""),
-        "seed": args.seed, "overrides": list(args.override), "results": res,
+        "seed": args.seed, "overrides": list(args.override), "results": res, "base": args.base,
         **({"variant": args.variant} if args.variant else {}),
         "online_steps_to_threshold": summary["steps_to_threshold"],
         "online_final": summary["final_success"], "frozen_eval": summary["frozen_eval"],
@@ -198,7 +222,7 @@ def start(args) -> None:
     """The pre-trained start alone (no CSAR step), at the config's pre-training level."""
     from csar_torchrl.experiments.experiment import ensure_pretrained
 
-    cfg = _cfg(args.override)
+    cfg = _cfg(args.override, args.base)
     init_state, info = ensure_pretrained(cfg, float(cfg.pretrain.level))
     pre = _start_agent(cfg, init_state)
     others = [o for o in args.override if not o.startswith("pretrain.level=")]
@@ -206,7 +230,9 @@ def start(args) -> None:
         f", {o}" for o in others)
     res = evaluate_cells({name: pre}, cfg, progress=print, **CELLS)
     _save_part(f"start-{float(cfg.pretrain.level):.1f}{args.tag}.json",
-               "start" + "".join(f" --override {o}" for o in args.override), res, pretrained=info)
+               "start" + (" --base recipe" if args.base == "recipe" else "")
+               + "".join(f" --override {o}" for o in args.override)
+               + (f" --tag={args.tag}" if args.tag else ""), res, pretrained=info)
 
 
 def memory(args) -> None:
@@ -762,11 +788,23 @@ def report(args) -> None:
     previous = tuple(k for k in variants if k.startswith("previous default"))
     # other reality gaps are other cells: they are paired with their own sim-to-real, below;
     # runs on porous objects are scored on porous cells (the `porous` part)
-    other_cells = previous + tuple(k for k in variants if k.startswith(("gap_", "porous")))
+    # runs on the recipe's default (--base recipe) are paired among themselves, below
+    recipe = tuple(k for k in variants if k.startswith("recipe_"))
+    other_cells = previous + recipe + tuple(k for k in variants
+                                            if k.startswith(("gap_", "porous")))
+    # recipe_<name> minus recipe_default: the same machine, the same start; recipe_default
+    # minus its reference twin: the same config, trained anew (on another CPU, if so)
+    recipe_paired = {pol: {**paired_differences(
+        variants, policy=pol, baseline="recipe_default",
+        only=tuple(k for k in recipe if k != "recipe_default")),
+        **paired_differences(variants, policy=pol, baseline=RECIPE_DEFAULT,
+                             only=("recipe_default",))}
+        for pol in ("csar real (frozen)", "csar sim0 (frozen)")}
     paired = {**paired_differences(variants, only=tuple(k for k in variants
                                                         if k not in other_cells)),
               **paired_differences(variants, baseline=PREVIOUS_DEFAULT,
-                                   only=previous + ("default",))}
+                                   only=previous + ("default",)),
+              **{k: v for d in recipe_paired.values() for k, v in d.items()}}
     # the averaged network against the last weights of the same runs
     lw = "csar real (frozen, last weights)"
     with_last = [p for p in variants.get("default", []) if lw in p["results"]]
@@ -795,6 +833,10 @@ def report(args) -> None:
     if exploration["rows"]:
         md += ("\n\nExploration and the sims' training scenes (frozen real agent on the real "
                "cell, sim0 on the sim cells):\n\n" + format_exploration(exploration))
+    if recipe:
+        md += ("\n\nStudies on the recipe's default (--base recipe), paired by seed with "
+               f"recipe_default (and recipe_default with its reference twin {RECIPE_DEFAULT}):"
+               "\n\n" + format_recipe_pairs(recipe_paired))
     if gap_parts:
         md += ("\n\nThe real cell with one component of its reality gap switched off (frozen "
                "agents of finished runs, no retraining):\n\n" + format_gap_parts(gap_parts))
@@ -850,10 +892,13 @@ def main() -> None:
                         "is the same for every seed of one pre-training)")
     t.add_argument("--runs", default=str(REPO / "runs" / "bench_frozen_eval"))
     t.add_argument("--override", action="append", default=[])
+    t.add_argument("--base", choices=("reference", "recipe"), default="reference",
+                   help="reference: the studies' config (REFERENCE, the recipe's default until "
+                        "2026-12-17); recipe: the recipe's default as it is")
     t.add_argument("--variant", default="",
                    help="name of the config variant: the run folder, the part file and the "
                         "report's row label (default: the overrides; the report calls a run "
-                        "without overrides 'default')")
+                        "without overrides 'default': the reference config)")
     d = sub.add_parser("diagnose")
     d.add_argument("--run", required=True)
     m = sub.add_parser("memory")
@@ -892,6 +937,9 @@ def main() -> None:
     po.add_argument("--tag", default="", help="suffix of the part file")
     sub.add_parser("bottleneck")
     st = sub.add_parser("start")
+    st.add_argument("--base", choices=("reference", "recipe"), default="reference",
+                    help="reference: the studies' config (REFERENCE, the recipe's default until "
+                         "2026-12-17); recipe: the recipe's default as it is")
     st.add_argument("--override", action="append", default=[])
     st.add_argument("--tag", default="", help="suffix of the part file (other overrides)")
     d4p = sub.add_parser("d4")

@@ -187,6 +187,22 @@ def paired_differences(variants: dict, *, policy: str = REAL, baseline: str = "d
     return out
 
 
+def format_recipe_pairs(paired: dict) -> str:
+    """Markdown table of ``{policy: paired_differences(...)}``: each variant minus its baseline
+    per cell, 95 % bootstrap interval over the paired seeds."""
+    cells = ("real/cubes", "real/cylinders", "real/novel", "sim/cubes", "sim/cylinders",
+             "sim/novel")
+    lines = ["| variant (policy) | " + " | ".join(cells) + " | seeds |",
+             "|---|" + "---|" * (len(cells) + 1)]
+    for by_variant in paired.values():
+        for name, diffs in by_variant.items():
+            seeds = next(iter(diffs.values()), {}).get("seeds", [])
+            lines.append(f"| {name} | " + " | ".join(
+                f"{diffs[c]['diff']:+.2f} [{diffs[c]['ci95'][0]:+.2f}, {diffs[c]['ci95'][1]:+.2f}]"
+                if c in diffs else "" for c in cells) + f" | {len(seeds)} |")
+    return "\n".join(lines)
+
+
 def over_seeds(ps: list, policy: str, cell: str) -> dict | None:
     """Mean, worst and best seed of ``policy``'s success on ``cell`` over the runs ``ps``."""
     vals = [(p["seed"], p["results"][policy][cell]["success"]) for p in ps

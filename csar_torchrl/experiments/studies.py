@@ -71,13 +71,32 @@ STRATEGY_LABELS = {"sim_to_real": "sim-to-real (real alone)", "sim_and_real": "s
 
 
 def compose_csar_config(
-    config_dir: str | os.PathLike, *, preset: str = "default", overrides: Sequence[str] = ()
+    config_dir: str | os.PathLike, *, preset: str = "default", overrides: Sequence[str] = (),
+    replace: Mapping[str, Any] | None = None,
 ) -> DictConfig:
     """The ``csar`` recipe's config (``config.yaml`` + ``preset/<preset>.yaml`` + overrides).
 
     Plain OmegaConf merging (no Hydra defaults machinery), so other recipes and benchmarks can
     build csar configs from inside their own ``@hydra.main``. Overrides are ``key=value``
     strings; a leading ``+`` is accepted and ignored.
+
+    Args:
+        config_dir: the folder holding ``config.yaml`` and ``preset/``.
+        preset: the preset file's stem.
+        overrides: ``key=value`` strings, merged last.
+        replace: dotted keys whose values *replace* the composed config's before the overrides
+            (a mapping is not merged into the one there: ``{"real_agent": {}}`` empties it).
+            Benchmarks use it to pin a study's reference config when the recipe's default
+            moves on.
+
+    Examples:
+        >>> from pathlib import Path
+        >>> import csar_torchrl
+        >>> conf = Path(csar_torchrl.__file__).parents[1] / "recipes" / "config" / "csar"
+        >>> cfg = compose_csar_config(conf, overrides=["num_sim=1"],
+        ...                           replace={"real_agent": {}, "pretrain.env_sim": {}})
+        >>> cfg.num_sim, dict(cfg.real_agent), dict(cfg.pretrain.env_sim)
+        (1, {}, {})
     """
     config_dir = Path(config_dir)
     base = OmegaConf.load(config_dir / "config.yaml")
@@ -90,6 +109,11 @@ def compose_csar_config(
             f"{sorted(p.stem for p in (config_dir / 'preset').glob('*.yaml'))}."
         )
     cfg = OmegaConf.merge(base, OmegaConf.load(preset_file) or {})
+    for key, value in (replace or {}).items():
+        if OmegaConf.select(cfg, key.rsplit(".", 1)[0]) is None and "." in key:
+            raise KeyError(f"replace: no section {key.rsplit('.', 1)[0]!r} in the csar config "
+                           f"to hold {key!r}.")
+        OmegaConf.update(cfg, key, value, merge=False)
     dotlist = [o[1:] if o.startswith("+") else o for o in overrides]
     return OmegaConf.merge(cfg, OmegaConf.from_dotlist(dotlist))
 

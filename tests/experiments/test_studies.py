@@ -52,6 +52,40 @@ def test_compose_csar_config_presets_and_overrides():
         compose_csar_config(CSAR_CONFIG, preset="nope")
 
 
+def test_compose_csar_config_replace_empties_a_section_before_the_overrides():
+    cfg = compose_csar_config(CSAR_CONFIG, replace={"real_agent": {}, "agent.eps_end": 0.3},
+                              overrides=["+real_agent.lr=0.01"])
+    assert dict(cfg.real_agent) == {"lr": 0.01}  # the default's entries are gone, not merged
+    assert cfg.agent.eps_end == 0.3
+    merged = compose_csar_config(CSAR_CONFIG, overrides=["+real_agent.lr=0.01"])
+    assert merged.real_agent.lr == 0.01 and "explore_local_fraction" in merged.real_agent
+    with pytest.raises(KeyError, match="no section 'nope'"):
+        compose_csar_config(CSAR_CONFIG, replace={"nope.x": 1})
+
+
+def test_frozen_eval_bench_reference_pins_the_studies_config():
+    """Every committed frozen-eval part was trained on the reference config plus its own
+    overrides; the recipe's default is the reference plus ``local_0.5_sims_hard``'s."""
+    import sys
+
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        import bench_frozen_eval as bench
+    finally:
+        sys.path.remove(str(REPO / "benchmarks"))
+    ref = bench._cfg([])
+    assert ref.agent.explore_local_fraction == 0.0 and not ref.real_agent
+    assert ref.env.sim.object_set == "mixed" and not ref.pretrain.env_sim
+    part = json.loads((REPO / "benchmarks" / "results" / "frozen_eval_parts"
+                       / f"train-seed0-{bench.RECIPE_DEFAULT}.json").read_text())
+    assert part["variant"] == bench.RECIPE_DEFAULT
+    as_measured = OmegaConf.to_container(bench._cfg(part["overrides"]))
+    assert as_measured == OmegaConf.to_container(bench._cfg([], "recipe"))
+    assert as_measured == OmegaConf.to_container(compose_csar_config(CSAR_CONFIG))
+    with pytest.raises(ValueError, match="--base"):
+        bench._cfg([], "newest")
+
+
 def _run_folder(path, *, seed, num_sim, hist, frozen=None, finished=True):
     """A run folder as a csar job leaves it (config.yaml, metrics.json, frozen_eval.json)."""
     path.mkdir(parents=True)

@@ -244,14 +244,16 @@ def test_local_exploration_config_keys_and_pretraining_cache_key():
     cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "recipes" / "config" / "csar"
                          / "config.yaml")
     cfg.net.heightmap_size = H
-    assert cfg.agent.explore_local_fraction == 0.0  # off by default
-    old = OmegaConf.create(OmegaConf.to_container(cfg))
+    # on by default for the sims, off for the real robot's agent (docs/results.md)
+    assert cfg.agent.explore_local_fraction == 0.5
+    assert cfg.real_agent.explore_local_fraction == 0.0
+    off = OmegaConf.merge(cfg, {"agent": {"explore_local_fraction": 0.0}})
+    old = OmegaConf.create(OmegaConf.to_container(off))
     del old.agent["explore_local_fraction"], old.agent["explore_local_sigma"]
     # off: the pre-training caches written before the option are reused
-    assert _pretrain_parts(cfg) == _pretrain_parts(old)
-    on = OmegaConf.merge(cfg, {"agent": {"explore_local_fraction": 0.5}})
-    assert _pretrain_parts(on) != _pretrain_parts(cfg)
-    (agent,) = build_agents(on, fake_suction_env(H).action_spec, 1)
+    assert _pretrain_parts(off) == _pretrain_parts(old)
+    assert _pretrain_parts(cfg) != _pretrain_parts(off)
+    (agent,) = build_agents(cfg, fake_suction_env(H).action_spec, 1)
     assert agent.exploration_module.local_fraction == 0.5
     assert agent.exploration_module.local_sigma == cfg.agent.explore_local_sigma
 
@@ -363,12 +365,12 @@ def test_a_refinement_grows_on_a_start_pretrained_without_one():
     cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "recipes" / "config" / "csar"
                          / "config.yaml")
     assert not cfg.pretrain.net and "refine_width" not in cfg.net  # off by default
-    old = cfg
+    old = _pretraining_config(cfg)  # the default's pre-training (pretrain.env_sim merged in)
     on = OmegaConf.merge(cfg, {"net": {"refine_width": 16}})
-    assert _pretrain_parts(on) != _pretrain_parts(cfg)  # pre-trained with it: another cache
+    assert _pretrain_parts(_pretraining_config(on)) != _pretrain_parts(old)  # another cache
     grow = OmegaConf.merge(on, {"pretrain": {"net": {"refine_width": 0}}})
     assert _pretraining_config(grow).net.refine_width == 0 and grow.net.refine_width == 16
-    assert _pretrain_parts(_pretraining_config(grow)) == _pretrain_parts(cfg)  # the same cache
+    assert _pretrain_parts(_pretraining_config(grow)) == _pretrain_parts(old)  # the same cache
     # dense labels for CSAR's sims only: the pre-training turns the map and the loss off
     dense = OmegaConf.merge(grow, {"env": {"sim": {"reward_map": True}},
                                    "agent": {"dense_reward_weight": 1.0},

@@ -21,8 +21,9 @@ env:
     motion: kinematic      # paper-like arm motion: "physics"
     num_objects: 10
     object_size: 0.05
-    object_set: mixed      # cubes + cylinders + irregular shapes (docs/results.md: cubes only
-                           # gave a Q-map that fails on other shapes)
+    object_set: cubes+cylinders+novel+l_shape+stepped  # CSAR's sims: 3 L-shapes and 2 stepped
+                           # blocks of 10 objects, the shapes the Q-map gets wrong; they
+                           # pre-train on `mixed` (pretrain.env_sim). docs/results.md, "Exploration"
   real:                   # RealUR5Env kwargs: simulated hardware with a reality gap by default
     _target_: csar_torchrl.envs.real.RealUR5Env
     _convert_: all
@@ -46,7 +47,7 @@ agent:                    # PixelDQNAgent kwargs
   eps_init: 0.5
   eps_end: 0.1
   annealing_num_steps: 100  # eps 0.5 -> 0.1 over the first 100 steps of each phase
-  explore_local_fraction: 0.0  # share of the epsilon picks next to the greedy pixel (else uniform)
+  explore_local_fraction: 0.5  # share of the epsilon picks next to the greedy pixel (else uniform)
   explore_local_sigma: 1.5  # their offset's std, in heightmap pixels
   dense_reward_weight: 0.0  # > 0: sim agents also regress every pixel on the sim's reward map
                           # (needs env.sim.reward_map=true; docs/agent.md)
@@ -61,8 +62,8 @@ agent:                    # PixelDQNAgent kwargs
   average_decay: 0.98     # deploy / evaluate an EMA of the weights (~50 steps); 0: the last ones
   precision: auto         # fp32 | bf16 | auto: bf16 where native (docs/performance.md)
 
-real_agent: {}            # agent overrides for the real robot's agent alone, e.g.
-                          # {explore_local_fraction: 0.0} (the sim agents keep `agent`)
+real_agent:               # agent overrides for the real robot's agent alone (the sims keep `agent`)
+  explore_local_fraction: 0.0  # the real robot explores uniformly (local: no gain there, docs/results.md)
 
 consensus:
   topology: star          # star (real robot at the centre) | complete | ring | line | empty
@@ -81,7 +82,8 @@ pretrain:
   seed: 0                 # one pre-training shared by all seeds of a study
   agent:                  # agent overrides during pre-training
     replay_capacity: 1500
-  env_sim: {}             # env.sim overrides during pre-training (e.g. other scenes than CSAR's)
+  env_sim:                # env.sim overrides during pre-training (other scenes than CSAR's)
+    object_set: mixed     # 4 cubes, 3 cylinders, a prism, an L and a stepped block
   net: {}                 # net overrides during pre-training, e.g. {refine_width: 0} with
                           # net.refine_width=16: a Q-map refinement grown on the cached start
   cache_dir: runs/pretrained

@@ -12,10 +12,12 @@ env:
   sim:
     camera: pinhole
     motion: physics
+    object_set: mixed       # the sims train on the scenes they pre-train on
   real:
     camera_resolution: [1280, 720]
 agent:
   lr: 1.0e-4
+  explore_local_fraction: 0.0   # the paper's uniform epsilon picks
   annealing_num_steps: 270
 pretrain:
   max_steps: 3000
