@@ -76,6 +76,7 @@ from frozen_eval_studies import (  # noqa: E402  (a sibling module of this scrip
     format_misses,
     format_porous,
     format_recipe_pairs,
+    format_recipe_sim0_vs_start,
     format_seal,
     format_self_weight,
     gap_parts_study,
@@ -85,6 +86,7 @@ from frozen_eval_studies import (  # noqa: E402  (a sibling module of this scrip
     plot_self_weight,
     porous_study,
     reality_gap_sweep,
+    recipe_sim0_vs_start,
     seal_study,
     self_weight_study,
 )
@@ -816,6 +818,7 @@ def report(args) -> None:
         paired.update(paired_differences({"default, last weights": last,
                                           PREVIOUS_DEFAULT: variants.get(PREVIOUS_DEFAULT, [])},
                                          baseline=PREVIOUS_DEFAULT))
+    recipe_starts = recipe_sim0_vs_start(variants, parts)
     unseen_table = {pol: row for p in unseen_parts.values() for pol, row in p["results"].items()}
     sweep, self_weight = reality_gap_sweep(variants, parts), self_weight_study(variants)
     exploration = exploration_study(variants, parts)
@@ -836,7 +839,9 @@ def report(args) -> None:
     if recipe:
         md += ("\n\nStudies on the recipe's default (--base recipe), paired by seed with "
                f"recipe_default (and recipe_default with its reference twin {RECIPE_DEFAULT}):"
-               "\n\n" + format_recipe_pairs(recipe_paired))
+               "\n\n" + format_recipe_pairs(recipe_paired)
+               + "\n\nTheir sim0 against its pre-trained start (the same machine's):\n\n"
+               + format_recipe_sim0_vs_start(recipe_starts))
     if gap_parts:
         md += ("\n\nThe real cell with one component of its reality gap switched off (frozen "
                "agents of finished runs, no retraining):\n\n" + format_gap_parts(gap_parts))
@@ -860,7 +865,9 @@ def report(args) -> None:
         "misses": {k: {pol: {kk: vv for kk, vv in r.items() if kk != "picks"}
                        for pol, r in v["results"].items()} for k, v in misses_parts.items()},
         "reality_gap_sweep": sweep, "self_weight_study": self_weight,
-        "exploration_study": exploration, "seal_filter": seal, "porous_cells": porous_cells,
+        "exploration_study": exploration, "recipe_studies": {
+            "paired": recipe_paired, "sim0_minus_start": recipe_starts},
+        "seal_filter": seal, "porous_cells": porous_cells,
         "gap_parts": gap_parts,
         "best_pixel_sealable_by_kind": by_kind,
         "parts": parts,

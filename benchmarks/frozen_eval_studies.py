@@ -79,6 +79,51 @@ EXPLORATION_ROWS = (
 EXPLORATION_CELLS = ("real/novel", "sim/cubes", "sim/cylinders", "sim/novel")
 
 
+def _sim0_minus_start(ps: list, start: dict) -> dict:
+    """Per sim cell: sim0 of each run minus the runs' pre-trained start (mean, worst seed and
+    how many seeds end below it)."""
+    out = {}
+    for c in EXPLORATION_CELLS[1:]:
+        if c not in start:
+            continue
+        d = [p["results"][SIM0][c]["success"] - start[c]["success"] for p in ps
+             if SIM0 in p["results"] and c in p["results"][SIM0]]
+        if d:
+            out[c] = {"mean": float(np.mean(d)), "worst": float(np.min(d)),
+                      "seeds_below": int(sum(x < 0 for x in d)), "n": len(d)}
+    return out
+
+
+def recipe_sim0_vs_start(variants: dict, parts: dict) -> dict:
+    """For each ``recipe_*`` variant: sim0 minus its pre-trained start (the part
+    ``start-<level>-recipe``, the same machine's pre-training at the runs' level)."""
+    out = {}
+    for key, ps in variants.items():
+        if not key.startswith("recipe_") or not any(SIM0 in p["results"] for p in ps):
+            continue
+        level = float(ps[0]["pretrained"]["level"])
+        start = next(iter(parts.get(f"start-{level:.1f}-recipe", {}).get("results", {})
+                          .values()), {})
+        if start:
+            out[key] = {"level": level, "start": {c: start[c]["success"] for c in ALL_CELLS
+                                                  if c in start},
+                        "sim0_minus_start": _sim0_minus_start(ps, start)}
+    return out
+
+
+def format_recipe_sim0_vs_start(study: dict) -> str:
+    """Markdown: sim0 minus its start per sim cell (mean, worst seed, seeds below it)."""
+    cells = EXPLORATION_CELLS[1:]
+    lines = ["| variant | start level | " + " | ".join(f"sim0 minus start: {c}" for c in cells)
+             + " |", "|---|---|" + "---|" * len(cells)]
+    for key, row in study.items():
+        d = row["sim0_minus_start"]
+        lines.append(f"| {key} | {row['level']:g} | " + " | ".join(
+            f"{d[c]['mean']:+.2f} (worst {d[c]['worst']:+.2f}; {d[c]['seeds_below']} of "
+            f"{d[c]['n']} below)" if c in d else "" for c in cells) + " |")
+    return "\n".join(lines)
+
+
 def exploration_study(variants: dict, parts: dict) -> dict:
     """Per variant of :data:`EXPLORATION_ROWS`: the frozen real agent on the real cells and
     sim0 on the sim cells (mean and worst seed), its pre-trained start, the real agent minus
@@ -94,15 +139,7 @@ def exploration_study(variants: dict, parts: dict) -> dict:
             continue
         start = start_in_runs(start_part) if start_part in variants else next(
             iter(parts.get(start_part, {}).get("results", {}).values()), {})
-        sim0_vs_start = {}
-        for c in EXPLORATION_CELLS[1:]:
-            if c not in start:
-                continue
-            d = [p["results"][SIM0][c]["success"] - start[c]["success"] for p in ps
-                 if SIM0 in p["results"] and c in p["results"][SIM0]]
-            if d:
-                sim0_vs_start[c] = {"mean": float(np.mean(d)), "worst": float(np.min(d)),
-                                    "seeds_below": int(sum(x < 0 for x in d)), "n": len(d)}
+        sim0_vs_start = _sim0_minus_start(ps, start)
         rows.append({
             "variant": key, "what": what, "seeds": sorted(p["seed"] for p in ps),
             "real": {c: over_seeds(ps, REAL, c) for c in REAL_CELLS},
