@@ -339,6 +339,16 @@ def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
     }
 
 
+_ABSENT = object()
+
+
+def _changing(section: DictConfig, overrides: Any) -> dict[str, Any]:
+    """The entries of ``overrides`` that change ``section`` (``None``: remove the key)."""
+    plain = _plain(section)
+    return {key: value for key, value in _plain(overrides or {}).items()
+            if (key in plain if value is None else plain.get(key, _ABSENT) != value)}
+
+
 def _pretraining_config(cfg: DictConfig) -> DictConfig:
     """``cfg`` with ``pretrain.env_sim`` merged into ``env.sim`` (a pre-training on other
     scenes than the sim agents' CSAR phase) and ``pretrain.net`` into ``net`` (a start
@@ -347,9 +357,11 @@ def _pretraining_config(cfg: DictConfig) -> DictConfig:
     level the pre-training stops at). A ``null`` override removes the key, so the pre-training
     takes the env's or net's own default for it: with CSAR's ``+env.sim.seal=...``,
     ``+pretrain.env_sim.seal=null`` pre-trains with the sim's own cup, on the very cache a
-    config without the key uses."""
-    env_overrides = _plain(cfg.pretrain.get("env_sim") or {})
-    net_overrides = _plain(cfg.pretrain.get("net") or {})
+    config without the key uses. Overrides that change nothing (a value the section already
+    holds, a ``null`` for a key it lacks) are dropped: ``preset=smoke``'s
+    ``pretrain.env_sim.object_set: cubes`` over ``env.sim.object_set: cubes`` is ``cfg``."""
+    env_overrides = _changing(cfg.env.sim, cfg.pretrain.get("env_sim"))
+    net_overrides = _changing(cfg.net, cfg.pretrain.get("net"))
     window = cfg.pretrain.get("window")
     if not env_overrides and not net_overrides and window is None:
         return cfg

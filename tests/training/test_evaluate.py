@@ -406,7 +406,11 @@ def test_pretrain_env_sim_overrides_the_pretraining_scenes_alone(tmp_path):
     cfg = compose_csar_config(CSAR_CONFIG, preset="smoke")
     OmegaConf.set_struct(cfg, True)  # as hydra hands it over
     cfg.pretrain.net = {}
+    assert cfg.pretrain.env_sim.object_set == cfg.env.sim.object_set  # smoke: a no-op override
     assert _pretraining_config(cfg) is cfg  # none: the cache keys stay what they were
+    cfg.pretrain.env_sim = {"object_set": "cubes", "footprint_scale": None}  # null, absent key
+    cfg.pretrain.net = {"variant": "lite"}
+    assert _pretraining_config(cfg) is cfg
     cfg.pretrain.env_sim = {"object_set": "cubes+stepped", "footprint_scale": [1.0, 1.5]}
     pre = _pretraining_config(cfg)
     assert pre.env.sim.object_set == "cubes+stepped"
