@@ -883,6 +883,12 @@ def report(args) -> None:
                   f"seeds {d['seeds']}")
 
 
+def _add_base_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--base", choices=("reference", "recipe"), default="reference",
+                        help="reference: the studies' config (REFERENCE, the recipe's default "
+                             "until 2026-12-17); recipe: the recipe's default as it is")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -899,9 +905,7 @@ def main() -> None:
                         "is the same for every seed of one pre-training)")
     t.add_argument("--runs", default=str(REPO / "runs" / "bench_frozen_eval"))
     t.add_argument("--override", action="append", default=[])
-    t.add_argument("--base", choices=("reference", "recipe"), default="reference",
-                   help="reference: the studies' config (REFERENCE, the recipe's default until "
-                        "2026-12-17); recipe: the recipe's default as it is")
+    _add_base_argument(t)
     t.add_argument("--variant", default="",
                    help="name of the config variant: the run folder, the part file and the "
                         "report's row label (default: the overrides; the report calls a run "
@@ -944,9 +948,7 @@ def main() -> None:
     po.add_argument("--tag", default="", help="suffix of the part file")
     sub.add_parser("bottleneck")
     st = sub.add_parser("start")
-    st.add_argument("--base", choices=("reference", "recipe"), default="reference",
-                    help="reference: the studies' config (REFERENCE, the recipe's default until "
-                         "2026-12-17); recipe: the recipe's default as it is")
+    _add_base_argument(st)
     st.add_argument("--override", action="append", default=[])
     st.add_argument("--tag", default="", help="suffix of the part file (other overrides)")
     d4p = sub.add_parser("d4")

@@ -227,8 +227,7 @@ def paired_differences(variants: dict, *, policy: str = REAL, baseline: str = "d
 def format_recipe_pairs(paired: dict) -> str:
     """Markdown table of ``{policy: paired_differences(...)}``: each variant minus its baseline
     per cell, 95 % bootstrap interval over the paired seeds."""
-    cells = ("real/cubes", "real/cylinders", "real/novel", "sim/cubes", "sim/cylinders",
-             "sim/novel")
+    cells = ALL_CELLS
     lines = ["| variant (policy) | " + " | ".join(cells) + " | seeds |",
              "|---|" + "---|" * (len(cells) + 1)]
     for by_variant in paired.values():

@@ -110,9 +110,10 @@ def compose_csar_config(
         )
     cfg = OmegaConf.merge(base, OmegaConf.load(preset_file) or {})
     for key, value in (replace or {}).items():
-        if OmegaConf.select(cfg, key.rsplit(".", 1)[0]) is None and "." in key:
-            raise KeyError(f"replace: no section {key.rsplit('.', 1)[0]!r} in the csar config "
-                           f"to hold {key!r}.")
+        section = key.rpartition(".")[0]
+        if section and OmegaConf.select(cfg, section) is None:
+            raise KeyError(f"replace: no section {section!r} in the csar config to hold "
+                           f"{key!r}.")
         OmegaConf.update(cfg, key, value, merge=False)
     dotlist = [o[1:] if o.startswith("+") else o for o in overrides]
     return OmegaConf.merge(cfg, OmegaConf.from_dotlist(dotlist))
