@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import abc
 import logging
+import math
 import re
 import socket
 import threading
@@ -55,6 +56,27 @@ _HELD = (1, 2)
 ATMOSPHERE = 100
 #: the longest reply the URCap sends (``VAR value``); more without an end is not the URCap
 MAX_REPLY_BYTES = 64
+#: the most unrequested bytes taken before a command (the tail of one late reply is a few
+#: bytes); more means the peer sends on its own, and the connection is closed
+MAX_STALE_BYTES = 4 * MAX_REPLY_BYTES
+#: the longest reply deadline and quiet gap accepted (seconds)
+MAX_TIMEOUT = 60.0
+#: a ``GET`` value: an unsigned decimal of at most three digits (EPick registers are bytes)
+_VALUE = re.compile(r"[0-9]{1,3}")
+
+
+def _seconds(name: str, value: float) -> float:
+    """``value`` as a finite, positive number of seconds <= :data:`MAX_TIMEOUT`."""
+    try:
+        seconds = float(value)
+    except (TypeError, ValueError):
+        seconds = math.nan
+    if not 0.0 < seconds <= MAX_TIMEOUT:
+        raise ValueError(
+            f"EPickSocketGripper {name} must be a number of seconds in (0, {MAX_TIMEOUT:g}], "
+            f"got {value!r}."
+        )
+    return seconds
 
 
 class EPickLogic(GripperDriver):
@@ -218,8 +240,14 @@ class EPickSocketGripper(EPickLogic):
         **logic_kwargs,
     ):
         super().__init__(**logic_kwargs)
-        self.host, self.port, self.timeout = host, int(port), float(timeout)
-        self.quiet_gap = float(quiet_gap)
+        self.host, self.port = host, int(port)
+        self.timeout = _seconds("timeout", timeout)
+        self.quiet_gap = _seconds("quiet_gap", quiet_gap)
+        if not self.quiet_gap < self.timeout:
+            raise ValueError(
+                f"EPickSocketGripper quiet_gap ({self.quiet_gap} s) must be shorter than "
+                f"timeout ({self.timeout} s): a reply has to fit in the deadline."
+            )
         self.retries_on_unreadable = int(retries_on_unreadable)
         self._sock: socket.socket | None = None
         self._buf = b""
@@ -264,15 +292,24 @@ class EPickSocketGripper(EPickLogic):
         )
 
     def _discard_stale(self) -> None:
-        """Drop what is left of earlier replies (a late newline, the tail of a slow reply)."""
+        """Drop what is left of earlier replies (a late newline, the tail of a slow reply).
+
+        At most :data:`MAX_STALE_BYTES` are taken: a peer that sends more on its own (a flood)
+        is not the URCap, and the connection is closed with a :class:`GripperError`."""
         assert self._sock is not None
         self._sock.setblocking(False)
         try:
             while True:
-                chunk = self._sock.recv(4096)
+                chunk = self._sock.recv(MAX_STALE_BYTES + 1 - len(self._buf))
                 if not chunk:
                     raise self._dropped("closed by the peer")
                 self._buf += chunk
+                if len(self._buf) > MAX_STALE_BYTES:
+                    raise self._dropped(
+                        f"more than {MAX_STALE_BYTES} unrequested bytes before a command "
+                        f"({self._buf[:24]!r}...); this is not the Robotiq URCap, or another "
+                        "client shares the socket"
+                    )
         except (BlockingIOError, InterruptedError):
             pass
         except OSError as err:
@@ -374,10 +411,13 @@ class EPickSocketGripper(EPickLogic):
             if parts[1] == "?":
                 time.sleep(self.poll_interval)
                 continue
-            try:
-                return int(parts[1])
-            except ValueError as err:
-                raise GripperError(f"EPick answered {reply!r} to 'GET {name}'.") from err
+            if not _VALUE.fullmatch(parts[1]) or int(parts[1]) > 255:
+                raise GripperError(
+                    f"EPick answered {reply!r} to 'GET {name}': not a register value (an "
+                    "unsigned byte, 0-255); this is not the Robotiq URCap, or the line is "
+                    "corrupted."
+                )
+            return int(parts[1])
         raise GripperError(
             f"EPick answered '{name} ?' (unreadable) to 'GET {name}' "
             f"{self.retries_on_unreadable + 1} times; the gripper may be in an emergency stop, "

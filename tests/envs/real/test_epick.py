@@ -192,6 +192,97 @@ def test_a_slow_drip_without_newline_hits_the_total_deadline():
         drip.sock.close()
 
 
+class _FloodServer:
+    """Floods the client with bytes it never asked for: from the connection on
+    (``answer_first=False``), or after answering the first ``GET`` properly (between commands)."""
+
+    def __init__(self, *, answer_first: bool):
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(1)
+        self.port = self.sock.getsockname()[1]
+        self.answer_first = answer_first
+        self.stop = threading.Event()
+        self.sent = 0
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self):
+        conn, _ = self.sock.accept()
+        try:
+            if self.answer_first:
+                conn.recv(64)
+                conn.sendall(b"STA 3\n")
+                time.sleep(0.05)  # the client has its reply before the flood starts
+            while not self.stop.is_set():
+                conn.sendall(b"OBJ 2\n" * 700)
+                self.sent += 4200
+        except OSError:
+            pass
+        finally:
+            conn.close()
+
+    def close(self):
+        self.stop.set()
+        self.sock.close()
+
+
+@pytest.mark.parametrize("answer_first", [False, True], ids=["before", "between"])
+def test_a_peer_flooding_before_or_between_commands_is_dropped_at_once(answer_first):
+    flood = _FloodServer(answer_first=answer_first)
+    try:
+        g = EPickSocketGripper("127.0.0.1", port=flood.port, timeout=1.0)
+        if answer_first:
+            assert g.get_var("STA") == 3
+        time.sleep(0.1)  # the flood is under way
+        t0 = time.monotonic()
+        with pytest.raises(GripperError, match="unrequested bytes"):
+            g.get_var("OBJ")
+        assert time.monotonic() - t0 < 1.0
+        assert g._sock is None and len(g._buf) <= 4 * 64 + 1  # bounded, then closed
+        with pytest.raises(GripperError, match="not connected"):
+            g.get_var("OBJ")
+    finally:
+        flood.close()
+
+
+class _OneReplyServer:
+    """Answers every command with the same ``reply``."""
+
+    def __init__(self, reply: bytes):
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(1)
+        self.port = self.sock.getsockname()[1]
+        self.reply = reply
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self):
+        conn, _ = self.sock.accept()
+        with conn:
+            while conn.recv(64):
+                conn.sendall(self.reply)
+
+
+@pytest.mark.parametrize("value", ["0_2", "+2", "-7", "2.0", "1e2", "256", "0002", "٣"])
+def test_get_var_accepts_only_an_unsigned_byte(value):
+    server = _OneReplyServer(f"OBJ {value}\n".encode())
+    try:
+        g = EPickSocketGripper("127.0.0.1", port=server.port, timeout=1.0)
+        with pytest.raises(GripperError, match="not a register value"):
+            g.get_var("OBJ")
+        g.close()
+    finally:
+        server.sock.close()
+
+
+@pytest.mark.parametrize("kw", [{"timeout": float("nan")}, {"timeout": float("inf")},
+                                {"timeout": 0.0}, {"timeout": -1.0}, {"timeout": "soon"},
+                                {"quiet_gap": float("nan")}, {"timeout": 0.1, "quiet_gap": 0.5}])
+def test_non_finite_or_bad_timeouts_are_refused_before_connecting(kw):
+    with pytest.raises(ValueError, match="timeout|quiet_gap"):
+        EPickSocketGripper("127.0.0.1", port=1, connect=False, **kw)
+
+
 def test_dropped_connection_is_a_clear_error():
     with EPickLoopbackServer(drop_after=3) as server:
         g = EPickSocketGripper("127.0.0.1", port=server.port, timeout=1.0)
