@@ -94,7 +94,8 @@ class HardwareBackend(SuctionBackend):
 
     Keyword Args:
         safety_limits: the :class:`SafetyLimits` (default: :meth:`SafetyLimits.around` the
-            workspace, home and bin).
+            workspace, whose padding leaves room for a home and a bin beside it). The home pose
+            and every bin slot are checked against this box, never used to widen it.
         dry_run: log arm and gripper commands instead of sending them; nothing moves, the
             gripper is not even activated.
         objects: :class:`~csar_torchrl.envs.real.backend_options.CellObjects` (count, height,
@@ -236,9 +237,9 @@ class HardwareBackend(SuctionBackend):
                 )
             # a dry run never moves: a live layer is replaced by its dry-run view
             return arm.as_dry_run() if dry_run and not arm.dry_run else arm
-        limits = safety_limits or SafetyLimits.around(
-            self.workspace, points=[self.home_pose[:3], *self.bins.slots]
-        )
+        # the box comes from the workspace alone; home and bin slots are checked against it
+        # (_check_configuration, _verify_implicit_home), never used to build it
+        limits = safety_limits or SafetyLimits.around(self.workspace)
         return SafetyLayer(arm, limits=limits, dry_run=dry_run)
 
     def _verify_implicit_home(self) -> None:
@@ -265,22 +266,31 @@ class HardwareBackend(SuctionBackend):
         logger.info("home taken from the arm's current pose %s", np.round(p, 4).tolist())
 
     def _check_configuration(self) -> None:
-        """Every waypoint the backend can plan must pass the safety checks (fail early)."""
+        """Every waypoint the backend can plan must pass the safety checks (fail early): the
+        workspace corners, every bin slot and the home, each at table and travel height."""
         z0 = self.workspace.table_z
-        cells = self.workspace.corners(z0)
-        points = [*cells, *[(x, y, z0) for x, y in self.bins.slots]]
+        travel_z = z0 + self.workspace.max_height + self.pick_options.approach_height
         travel = self.motion_options.travel
-        for x, y, _ in points:
-            for z in (z0, z0 + self.workspace.max_height + self.pick_options.approach_height):
-                try:
-                    self.arm.check_linear(self.motion.pose(x, y, z), **travel)
-                except Exception as err:  # noqa: BLE001 - re-raised with context
-                    raise ValueError(
-                        f"the safety limits refuse a waypoint the env needs ({x:.3f}, {y:.3f}, "
-                        f"{z:.3f}): {err}. Enlarge SafetyLimits' box (SafetyLimits.around) or "
-                        "move the workspace/bin."
-                    ) from err
-        self.arm.check_linear(top_down_pose(*self.home_pose[:3]), **travel)
+        places = [(f"workspace corner {k}", x, y) for k, (x, y, _) in
+                  enumerate(self.workspace.corners(z0))]
+        places += [(f"bin slot {k}", x, y) for k, (x, y) in enumerate(self.bins.slots)]
+        checks = [(what, self.motion.pose(x, y, z)) for what, x, y in places
+                  for z in (z0, travel_z)]
+        checks.append(("home_pose", top_down_pose(*self.home_pose[:3])))  # as motion.home()
+        for what, pose in checks:
+            xyz = pose[:3]
+            try:
+                self.arm.check_linear(pose, **travel)
+            except Exception as err:  # noqa: BLE001 - re-raised with context
+                raise ValueError(
+                    f"the safety limits refuse the {what} at ({xyz[0]:.3f}, {xyz[1]:.3f}, "
+                    f"{xyz[2]:.3f}) m: {str(err).rstrip('.')}. The safety box is box_min "
+                    f"{np.round(self.limits.box_min, 3).tolist()} to box_max "
+                    f"{np.round(self.limits.box_max, 3).tolist()} and is never widened to fit "
+                    "the configuration: fix the home/bin slot (a typo?), or pass "
+                    "safety_limits=SafetyLimits(workspace_min=..., workspace_max=...) measured "
+                    "in your cell."
+                ) from err
 
     # ------------------------------------------------------------------ read-only views
     @property

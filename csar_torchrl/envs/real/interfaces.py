@@ -241,6 +241,9 @@ class HardwareSet:
             pick heights come from the height measured at each pick, not ``object_size``.
         reseed: ``f(seed)`` that re-seeds a simulated cell's own randomness (layout, noise,
             calibration error) and returns its new calibration; ``None`` for a robot.
+        safety_limits: the cell's own measured
+            :class:`~csar_torchrl.envs.real.safety_limits.SafetyLimits` (``None``:
+            ``SafetyLimits.around`` the workspace). The env's ``safety_limits=`` wins over it.
     """
 
     arm: ArmDriver
@@ -253,6 +256,7 @@ class HardwareSet:
     object_radius: float | None = None
     measure_heights: bool = False
     reseed: object = None
+    safety_limits: object = None
 
 
 class HardwareSource(abc.ABC):

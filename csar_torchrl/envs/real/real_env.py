@@ -215,7 +215,9 @@ class RealUR5Env(SuctionPickEnv):
         try:
             backend = HardwareBackend(
                 hardware.arm, hardware.gripper, hardware.camera, calibration, workspace,
-                safety_limits=safety_limits, dry_run=dry_run, objects=objects, pick=pick,
+                safety_limits=(safety_limits if safety_limits is not None
+                               else hardware.safety_limits),
+                dry_run=dry_run, objects=objects, pick=pick,
                 motion=motion, reset=reset, recovery=recovery, bin_slots=hardware.bin_slots,
                 home_pose=hardware.home_pose, reseed=reseed, seed=seed,
             )

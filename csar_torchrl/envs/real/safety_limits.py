@@ -29,6 +29,12 @@ _UR_JOINT_SPEED_MAX = 3.14
 _UR_JOINT_ACCELERATION_MAX = 40.0
 _UR_JOINT_RANGE = 2.0 * math.pi + 1e-6
 
+#: :meth:`SafetyLimits.around`'s default ``(x, y)`` padding beside the workspace (metres): room
+#: for a home on the robot's side (x) and bin rows beside the workspace's y edges
+DEFAULT_AROUND_PADDING = (0.1, 0.2)
+#: the most :meth:`SafetyLimits.around` pads on a side; a wider cell gives its own box
+MAX_AROUND_PADDING = 0.3
+
 
 class UnsafeCommandError(ValueError):
     """A command violates a safety limit (or cannot be verified); it was not sent."""
@@ -205,16 +211,50 @@ class SafetyLimits:
 
     @classmethod
     def around(
-        cls, workspace, *, points=(), padding: float = 0.03, height: float = 0.45, **kwargs
+        cls,
+        workspace,
+        *,
+        padding: tuple[float, float] = DEFAULT_AROUND_PADDING,
+        height: float = 0.45,
+        **kwargs,
     ) -> SafetyLimits:
-        """A box over a :class:`~csar_torchrl.envs.heightmap.Workspace` (and extra ``points``
-        such as the home pose and the bin), ``padding`` wider on each side and ``height``
-        above its table; other limits from ``kwargs``."""
+        """The default box over a :class:`~csar_torchrl.envs.heightmap.Workspace`: ``padding``
+        ``(x, y)`` wider on each side (room for a home and a bin beside it) and ``height``
+        above its table; other limits from ``kwargs``.
+
+        The box is built from the workspace and these explicit numbers only, never from the
+        poses it has to check: a home pose or a bin slot outside it is refused by the backend,
+        not allowed to widen it. Each padding is at most :data:`MAX_AROUND_PADDING`; a cell
+        that needs more passes its own measured ``SafetyLimits(workspace_min=...,
+        workspace_max=...)``.
+
+        Examples:
+            >>> from csar_torchrl.envs.heightmap import Workspace
+            >>> ws = Workspace.centered((0.45, 0.0), size=0.448, resolution=0.007)
+            >>> lim = SafetyLimits.around(ws)
+            >>> [round(v, 3) for v in lim.workspace_min], [round(v, 3) for v in lim.workspace_max]
+            ([0.126, -0.424, 0.0], [0.774, 0.424, 0.45])
+            >>> try:
+            ...     SafetyLimits.around(ws, padding=(0.1, 3.0))
+            ... except ValueError as err:
+            ...     print(str(err).split(";")[0])
+            SafetyLimits.around padding must be 2 finite numbers in [0, 0.3] m, got (0.1, 3.0)
+        """
+        pad = np.asarray(padding, dtype=object)
+        ok = pad.shape == (2,) and all(
+            isinstance(v, numbers.Real) and not isinstance(v, bool)
+            and 0.0 <= float(v) <= MAX_AROUND_PADDING for v in pad
+        )
+        if not ok:
+            raise ValueError(
+                f"SafetyLimits.around padding must be 2 finite numbers in [0, "
+                f"{MAX_AROUND_PADDING:g}] m, got {padding!r}; a cell whose home or bin lies "
+                "farther out passes its own SafetyLimits(workspace_min=..., workspace_max=...)."
+            )
+        px, py = (float(v) for v in pad)
         (x0, x1), (y0, y1), (z0, _) = workspace.bounds
-        pts = np.array([[x0, y0], [x1, y1]] + [list(p)[:2] for p in points], dtype=np.float64)
-        lo, hi = pts.min(0) - padding, pts.max(0) + padding
-        return cls(workspace_min=(float(lo[0]), float(lo[1]), float(z0)),
-                   workspace_max=(float(hi[0]), float(hi[1]), float(z0 + height)),
+        return cls(workspace_min=(float(x0 - px), float(y0 - py), float(z0)),
+                   workspace_max=(float(x1 + px), float(y1 + py), float(z0 + height)),
                    table_z=float(z0), **kwargs)
 
     def with_(self, **changes) -> SafetyLimits:

@@ -62,6 +62,7 @@ from csar_torchrl.envs.real.interfaces import (
 )
 from csar_torchrl.envs.real.kinematic_arm import KinematicArm
 from csar_torchrl.envs.real.lens import distort_image
+from csar_torchrl.envs.real.safety_limits import SafetyLimits
 from csar_torchrl.envs.real.se3 import rotvec_to_matrix, top_down_pose
 from csar_torchrl.envs.sim.robot import UR5
 from csar_torchrl.envs.sim.suction import SealCheck
@@ -238,6 +239,12 @@ class _Cell:
         tip, _ = self.robot.tip_pose()
         if np.linalg.norm(tip - xyz) > 0.003:
             self.robot.move_linear(np.asarray(xyz, dtype=np.float64))
+
+
+#: the stand-in cell's declared safety box beside its workspace, ``(x, y)`` metres: a fixed
+#: property of the cell (as a measured box is of a robot's), wide enough for its home and for
+#: the bin rows of :meth:`SimulatedHardware.bin_slots` on both y sides (up to 15 objects)
+SIM_CELL_PADDING = (0.1, 0.3)
 
 
 class SimulatedArm(KinematicArm):
@@ -521,7 +528,9 @@ class SimulatedHardware(HardwareSource):
                            home_pose=self.home_pose, bin_slots=self.bin_slots(n), num_objects=n,
                            object_radius=self.cell.max_footprint_radius,
                            measure_heights=self.object_set != "cubes",
-                           reseed=self.reseed)
+                           reseed=self.reseed,
+                           safety_limits=SafetyLimits.around(self.workspace,
+                                                             padding=SIM_CELL_PADDING))
 
     def bin_slots(self, n: int) -> list[tuple[float, float]]:
         """Places beside the workspace where picked objects are put down.

@@ -21,6 +21,7 @@ from csar_torchrl.envs.real import (
     SafetyLimits,
     SimulatedHardware,
     StaticCamera,
+    UnsafeCommandError,
 )
 from csar_torchrl.envs.real.backend_options import RecoveryOptions, ResetOptions
 from csar_torchrl.envs.real.calibration import CameraCalibration
@@ -417,3 +418,48 @@ def test_a_pose_left_by_a_fault_never_becomes_home():
     env3 = RealUR5Env.fast(hardware=hw)
     assert np.allclose(env3.backend.home_pose, SAFE_HOME)
     env3.close()
+
+
+# ------------------------------------------------------------------ the box is not grown (D2)
+@pytest.mark.parametrize("home, bins, what", [
+    ([2.5, -0.3, 0.4, np.pi, 0, 0], None, "home_pose"),  # a typo: x = 2.5 m
+    (None, [(3.0, -3.0)], "bin slot 0"),
+])
+def test_a_home_or_bin_slot_outside_the_default_box_is_refused_not_fitted(home, bins, what):
+    hw = _hardware(KinematicArm(home_pose=SAFE_HOME), _RecordingGripper())
+    hw.home_pose = np.array(home if home is not None else SAFE_HOME)
+    if bins is not None:
+        hw.bin_slots = bins
+    t0 = time.monotonic()
+    with pytest.raises(ValueError, match=f"refuse the {what}.*never widened"):
+        RealUR5Env.fast(hardware=hw)
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_the_default_box_is_the_workspace_padded_and_refuses_a_far_move():
+    env = RealUR5Env.fast(hardware=_hardware(KinematicArm(home_pose=SAFE_HOME),
+                                             _RecordingGripper()))
+    lim = env.backend.limits
+    (x0, x1), (y0, y1), _ = env.workspace.bounds
+    assert lim == SafetyLimits.around(env.workspace)
+    assert lim.workspace_min[:2] == pytest.approx((x0 - 0.1, y0 - 0.2))
+    assert lim.workspace_max[:2] == pytest.approx((x1 + 0.1, y1 + 0.2))
+    with pytest.raises(UnsafeCommandError):
+        env.backend.arm.move_linear([1.2, 0.0, 0.3, np.pi, 0, 0], speed=0.1, acceleration=0.5)
+    env.close()
+
+
+def test_around_takes_no_points_and_bounds_its_padding():
+    with pytest.raises(TypeError):
+        SafetyLimits.around(FAST_WS, points=[(2.5, 0.0)])
+    for bad in [(0.1, 3.0), (float("nan"), 0.1), (-0.1, 0.1), (0.1,), "0.1", (True, 0.1)]:
+        with pytest.raises(ValueError, match="padding"):
+            SafetyLimits.around(FAST_WS, padding=bad)
+
+
+@pytest.mark.parametrize("object_set, n", [("cubes", 10), ("novel", 10), ("cylinders", 15)])
+def test_the_stand_in_declares_a_fixed_box_that_holds_its_bins(object_set, n):
+    sim = _sim(num_objects=n, object_set=object_set)
+    env = RealUR5Env.fast(hardware=sim)  # every bin slot checked against the declared box
+    assert env.backend.limits == SafetyLimits.around(FAST_WS, padding=(0.1, 0.3))
+    env.close()
