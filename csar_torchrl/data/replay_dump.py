@@ -22,6 +22,7 @@ from tensordict import TensorDict
 from torchrl.data import PrioritizedSampler, RandomSampler, TensorDictReplayBuffer
 
 from csar_torchrl.atomic_io import fsync_dir, fsync_tree
+from csar_torchrl.json_files import read_json
 
 __all__ = ["EMPTY_MARKER", "ReplayDumpError", "dump_replay_atomic", "load_replay_dump"]
 
@@ -200,11 +201,8 @@ def _read_index(path: Path) -> dict[str, Any]:
             )
         raise ReplayDumpError(f"no replay dump at {path} (no {REPLAY_INDEX}); was it written by "
                               "dump_replay_atomic()?")
-    try:
-        index = json.loads(index_file.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ReplayDumpError(f"{index_file} is not valid JSON ({err}); the dump is corrupted — "
-                              "delete it or resume from another checkpoint.") from err
+    index = read_json(index_file, what="replay index (delete the dump or resume from another "
+                      "checkpoint)", error=ReplayDumpError)
     if not isinstance(index, dict) or index.get("format") != REPLAY_FORMAT:
         raise ReplayDumpError(f"{index_file} is not a csar_torchrl replay index; pass a folder "
                               "written by dump_replay_atomic().")

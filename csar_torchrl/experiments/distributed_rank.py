@@ -43,6 +43,7 @@ from csar_torchrl.experiments.run_dir import (
     write_json,
     write_run_config,
 )
+from csar_torchrl.json_files import read_json
 
 __all__ = ["DegradableMixer", "RankCollectives", "RankContext", "rank_names"]
 
@@ -199,8 +200,13 @@ class RankCollectives:
         return run_dir
 
     def _check_run_marker(self, path: Path) -> None:
-        old = json.loads((path / _RUN_MARKER).read_text())
-        if int(old["world_size"]) != self.ctx.world_size or old["robots"] != self.names:
+        marker = path / _RUN_MARKER
+        old = read_json(marker, max_bytes=1 << 20, what="distributed run marker")
+        if not (isinstance(old, dict) and type(old.get("world_size")) is int
+                and isinstance(old.get("robots"), list)):
+            raise ValueError(f"{marker} is not a distributed run marker (world_size, robots); "
+                             "the run folder is corrupted: start a new run_dir.")
+        if old["world_size"] != self.ctx.world_size or old["robots"] != self.names:
             raise ValueError(
                 f"{path} was run with {old['world_size']} ranks {old['robots']}, this job "
                 f"has {self.ctx.world_size} ranks {self.names}. Fix: resume with the same "

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from csar_torchrl.atomic_io import atomic_write, fsync_dir, fsync_tree
+from csar_torchrl.json_files import read_json
 from csar_torchrl.training.checkpoint import (
     CheckpointError,
     file_digests,
@@ -39,7 +40,11 @@ __all__ = ["CheckpointFallbackWarning", "RunCheckpointer"]
 _LATEST = "LATEST"
 MANIFEST = "MANIFEST.json"
 _MANIFEST_FORMAT = "csar_torchrl-run-checkpoint"
-_STEP_DIR = re.compile(r"step_(\d{6,})")
+#: checkpoint folder names: ``step_`` and 6 to 12 ASCII digits (a step far past any run's
+#: length, or a 5000-digit one, is not a checkpoint name)
+_STEP_DIR = re.compile(r"step_([0-9]{6,12})")
+#: the largest manifest read (a run's lists a few dozen files: a few kB)
+MAX_MANIFEST_BYTES = 1 << 20
 log = logging.getLogger(__name__)
 
 
@@ -109,16 +114,28 @@ class RunCheckpointer:
         if not manifest.is_file():
             raise CheckpointError(f"checkpoint {folder} has no {MANIFEST} (incomplete, or "
                                   "written by an older csar_torchrl without checksums).")
+        if folder.is_symlink():
+            raise CheckpointError(
+                f"checkpoint {folder} is a symbolic link (to {os.path.realpath(folder)}); a run "
+                "resumes only from its own checkpoint folders. Copy the checkpoint in if you "
+                "mean to continue from it, or remove the link."
+            )
+        if manifest.is_symlink():
+            raise CheckpointError(f"{manifest} is a symbolic link; the checkpoint is not this "
+                                  "run's own. Remove it or resume from another checkpoint.")
         stamp = manifest.stat().st_mtime_ns
         if self._verified.get(folder) == stamp:
             return
-        try:
-            entry = json.loads(manifest.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise CheckpointError(f"{manifest} is not valid JSON ({err}); the checkpoint is "
-                                  "corrupted.") from err
+        entry = read_json(manifest, max_bytes=MAX_MANIFEST_BYTES, what="checkpoint manifest",
+                          error=CheckpointError)
         if not isinstance(entry, dict) or entry.get("format") != _MANIFEST_FORMAT:
             raise CheckpointError(f"{manifest} is not a csar_torchrl checkpoint manifest.")
+        step, name_step = entry.get("step"), _step_of(folder.name)
+        if name_step is not None and (type(step) is not int or step != name_step):
+            raise CheckpointError(
+                f"{manifest} records step {str(step)[:40]!r} but the folder is {folder.name}; "
+                "the checkpoint was renamed, copied from elsewhere or corrupted."
+            )
         files = entry.get("files")
         if not isinstance(files, dict) or "state.pt" not in files:
             raise CheckpointError(f"{manifest} lists no state.pt; the checkpoint is corrupted.")
@@ -128,16 +145,19 @@ class RunCheckpointer:
     def _candidates(self) -> list[Path]:
         """Checkpoint folders, newest step first."""
         found = [(s, p) for p in self.directory.iterdir()
-                 if p.is_dir() and (s := _step_of(p.name)) is not None]
+                 if (s := _step_of(p.name)) is not None and p.is_dir()]
         return [p for _, p in sorted(found, reverse=True)]
 
     def _pointer(self) -> tuple[Path | None, str | None]:
         """The folder ``LATEST`` names, or why it names none."""
         ptr = self.directory / _LATEST
+        if ptr.is_symlink():
+            return None, f"{ptr} is a symbolic link, not this run's pointer"
         if not ptr.is_file():
             return None, f"there is no {ptr}"
         try:
-            name = ptr.read_text().strip()
+            with ptr.open("rb") as f:
+                name = f.read(64).decode("ascii").strip()
         except (OSError, UnicodeDecodeError) as err:
             return None, f"{ptr} is unreadable ({err})"
         if _step_of(name) is None:

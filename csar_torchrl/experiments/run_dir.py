@@ -257,6 +257,27 @@ def _changed(old: Mapping[str, Any], new: Mapping[str, Any],
     return diff
 
 
+#: a saved run config is a few kB
+MAX_SAVED_CONFIG_BYTES = 1 << 20
+
+
+def _load_saved_config(path: Path) -> dict[str, Any]:
+    """The run's saved ``config.yaml``, or :class:`RunDirError` saying why it cannot be read."""
+    size = path.stat().st_size
+    if size > MAX_SAVED_CONFIG_BYTES:
+        raise RunDirError(f"{path} is {size} bytes, more than a saved config can be; the run "
+                          "folder is corrupted: start a new run_dir (or restore config.yaml).")
+    try:
+        old = OmegaConf.to_container(OmegaConf.load(path), resolve=False)
+    except Exception as err:  # noqa: BLE001 - yaml, omegaconf and recursion errors alike
+        raise RunDirError(f"{path} cannot be read as the run's config ({type(err).__name__}: "
+                          f"{str(err)[:120]}); the run folder is corrupted: start a new run_dir "
+                          "(or restore config.yaml).") from err
+    if not isinstance(old, dict):
+        raise RunDirError(f"{path} is not a config mapping; start a new run_dir.")
+    return old
+
+
 def check_resume_config(
     run_dir: str | os.PathLike,
     cfg: Mapping[str, Any] | DictConfig,
@@ -276,7 +297,7 @@ def check_resume_config(
     path = Path(run_dir) / "config.yaml"
     if not path.is_file():
         return {}
-    old = OmegaConf.to_container(OmegaConf.load(path), resolve=False)
+    old = _load_saved_config(path)
     new = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
     allow = [str(k) for k in allow]
     diff = _changed(old, new, operational)

@@ -112,6 +112,16 @@ def file_digests(folder: str | os.PathLike, *, exclude: tuple[str, ...] = ()) ->
             if p.is_file() and p.relative_to(folder).as_posix() not in exclude}
 
 
+def _first_symlink(folder: Path, rel: str) -> Path | None:
+    """The first symbolic link on the way from ``folder`` to ``folder / rel``, if any."""
+    p = folder
+    for part in Path(rel).parts:
+        p = p / part
+        if p.is_symlink():
+            return p
+    return None
+
+
 def verify_file_digests(folder: str | os.PathLike, expected: Mapping[str, str]) -> None:
     """Checks that every file listed in ``expected`` exists below ``folder`` with that sha256.
 
@@ -129,6 +139,13 @@ def verify_file_digests(folder: str | os.PathLike, expected: Mapping[str, str]) 
         if not isinstance(rel, str) or os.path.isabs(rel) or ".." in Path(rel).parts:
             raise CheckpointError(f"the checksum list of {folder} names {rel!r}, a path outside "
                                   "the checkpoint; the checkpoint is corrupted or tampered with.")
+        linked = _first_symlink(folder, rel)
+        if linked is not None:
+            raise CheckpointError(
+                f"checkpoint file {path} is reached through the symbolic link {linked} (to "
+                f"{os.path.realpath(linked)}); a checkpoint is read only from its own files. "
+                "Copy the file in or resume from another checkpoint."
+            )
         if not path.is_file():
             raise CheckpointError(f"checkpoint file {path} is missing (its checksum is listed): "
                                   "the checkpoint is incomplete — resume from another one.")

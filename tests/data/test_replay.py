@@ -201,3 +201,13 @@ def test_truncated_or_tampered_dump_gives_clear_error(tmp_path):
     with pytest.raises(ReplayDumpError, match="capacity"):
         dump_replay_atomic(rb, tmp_path / "ok")
         load_replay_dump(make_replay_buffer(capacity=16, batch_size=2), tmp_path / "ok")
+
+
+@pytest.mark.parametrize("index", ["[" * 100000, '{"version": 1' + "0" * 5000 + "}", "\udcff"])
+def test_a_malformed_replay_index_is_a_replay_dump_error(tmp_path, index):
+    rb = make_replay_buffer(capacity=8, batch_size=2)
+    rb.add(_transition(0))
+    dump_replay_atomic(rb, tmp_path / "replay")
+    (tmp_path / "replay" / "replay.json").write_bytes(index.encode("utf-8", "surrogateescape"))
+    with pytest.raises(ReplayDumpError, match="not a valid replay index"):
+        load_replay_dump(make_replay_buffer(capacity=8, batch_size=2), tmp_path / "replay")

@@ -165,3 +165,13 @@ def test_hydra_run_dir_is_honoured(tmp_path):
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     assert (out / "metrics.json").is_file() and _steps(out / ROWS) == [1, 2]
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("content", [b"[" * 100000, b"\xff\xfe", b"key: value: other",
+                                     b"- 1\n- 2", b"a: 1\n" * 300000])
+def test_a_corrupted_saved_config_is_a_run_dir_error_naming_the_fix(tmp_path, content):
+    from csar_torchrl.experiments.run_dir import check_resume_config
+
+    (tmp_path / "config.yaml").write_bytes(content)
+    with pytest.raises(RunDirError, match="config.yaml.*start a new run_dir"):
+        check_resume_config(tmp_path, {"a": 1})

@@ -198,3 +198,68 @@ def test_no_usable_checkpoint_is_an_error_not_a_restart_from_zero(tmp_path, env)
         RunCheckpointer(ck.directory).latest_step()
     empty = RunCheckpointer(tmp_path / "empty")
     assert empty.latest() is None and empty.latest_step() is None
+
+
+# ---------------------------------------------------------------- malformed manifests (D4)
+_DIGITS = "1" + "0" * 5000
+
+
+@pytest.mark.parametrize("manifest", [
+    "[" * 100000,                                   # deeper than the JSON parser's stack
+    '{"format": "csar_torchrl-run-checkpoint", "step": ' + _DIGITS + ', "files": {}}',
+    "\xff\xfe not utf-8",
+    "{" + '"a": 1, ' * 300000 + "}",              # over the size bound
+    '{"format": "csar_torchrl-run-checkpoint", "step": 7, "files": {"state.pt": "x"}}',
+])
+def test_a_malformed_newest_manifest_falls_back_to_the_previous_checkpoint(tmp_path, env,
+                                                                        manifest):
+    ck, _ = _checkpoints(tmp_path, env)
+    (ck.path(10) / MANIFEST).write_bytes(manifest.encode("utf-8", "surrogateescape")
+                                         if manifest[0] != "\xff" else b"\xff\xfe not utf-8")
+    with pytest.warns(CheckpointFallbackWarning, match="falling back to .*step_000005"):
+        assert RunCheckpointer(ck.directory).latest_step() == 5
+    state = RunCheckpointer(ck.directory).load([_agent(env), _agent(env)])
+    assert torch.equal(state["w"], torch.full((3,), 5.0))
+
+
+def test_a_huge_step_in_latest_or_a_folder_name_is_not_a_checkpoint(tmp_path, env):
+    ck, _ = _checkpoints(tmp_path, env)
+    (ck.directory / f"step_{_DIGITS[:240]}").mkdir()  # a file name holds at most 255 bytes
+    (ck.directory / "LATEST").write_text(f"step_{_DIGITS}")
+    with pytest.warns(CheckpointFallbackWarning, match="not a checkpoint name"):
+        assert RunCheckpointer(ck.directory).latest_step() == 10
+
+
+# ---------------------------------------------------------------- symbolic links (D5)
+def test_a_step_folder_linked_to_another_run_is_refused(tmp_path, env):
+    ck, _ = _checkpoints(tmp_path / "a", env, steps=(5, 10))
+    other, _ = _checkpoints(tmp_path / "b", env, steps=(20,))
+    (ck.directory / "step_000020").symlink_to(other.path(20), target_is_directory=True)
+    (ck.directory / "LATEST").write_text("step_000020")
+    with pytest.warns(CheckpointFallbackWarning, match="symbolic link.*falling back to "
+                                                       ".*step_000010"):
+        assert RunCheckpointer(ck.directory).latest_step() == 10
+    with pytest.raises(CheckpointError, match="symbolic link"):
+        RunCheckpointer(ck.directory).load([_agent(env), _agent(env)],
+                                           folder=ck.directory / "step_000020")
+    # only a link left: an error, never a silent load of the other run
+    for step in (5, 10):
+        (ck.path(step) / "state.pt").write_bytes(b"torn")
+    with pytest.raises(CheckpointError, match="symbolic link"):
+        RunCheckpointer(ck.directory).latest_step()
+
+
+def test_a_file_linked_to_another_run_is_refused_even_with_a_matching_manifest(tmp_path, env):
+    ck, _ = _checkpoints(tmp_path / "a", env, steps=(5, 10))
+    other, _ = _checkpoints(tmp_path / "b", env, steps=(10,))
+    state = ck.path(10) / "state.pt"
+    state.unlink()
+    state.symlink_to(other.path(10) / "state.pt")
+    _rewrite_manifest(ck.path(10))  # the checksums match the linked file
+    with pytest.warns(CheckpointFallbackWarning, match="symbolic link"):
+        assert RunCheckpointer(ck.directory).latest_step() == 5
+    replay = ck.path(5) / "replay_0"
+    os.rename(replay, tmp_path / "moved_replay")
+    replay.symlink_to(tmp_path / "moved_replay", target_is_directory=True)
+    with pytest.raises(CheckpointError, match="symbolic link"):
+        RunCheckpointer(ck.directory).verify(ck.path(5))

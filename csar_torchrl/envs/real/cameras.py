@@ -23,6 +23,7 @@ from csar_torchrl.envs.real.interfaces import (
     intrinsics_to_dict,
 )
 from csar_torchrl.envs.real.lens import undistort_with_model
+from csar_torchrl.json_files import read_json
 
 
 class _CalibratedCamera(RGBDCamera):
@@ -374,7 +375,12 @@ class ReplayCamera(_CalibratedCamera):
                 f"ReplayCamera: {meta} not found; record with "
                 "csar_torchrl.envs.real.cameras.record_frames(camera, directory, n)."
             )
-        self._intrinsics, self._distortion = intrinsics_from_dict(json.loads(meta.read_text()))
+        try:
+            self._intrinsics, self._distortion = intrinsics_from_dict(
+                read_json(meta, max_bytes=1 << 20, what="recorded camera's intrinsics"))
+        except (KeyError, TypeError, AttributeError) as err:
+            raise ValueError(f"ReplayCamera: {meta} holds no intrinsics ({err!r}); record "
+                             "again with record_frames().") from err
         self.files = sorted(self.directory.glob("frame_*.npz"))
         if not self.files:
             raise FileNotFoundError(f"ReplayCamera: no frame_*.npz files in {self.directory}.")

@@ -36,6 +36,7 @@ one knob.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -76,6 +77,28 @@ __all__ = [
     "SimulatedSuctionGripper",
     "SimulatedRGBDCamera",
 ]
+
+
+#: the range of every scalar of :class:`RealityGap`: probabilities and fractions in [0, 1], the
+#: magnitudes up to far beyond any camera or calibration (their names say the unit)
+_GAP_RANGES = {
+    "scale": (0.0, 10.0),
+    "depth_noise_base": (0.0, 0.1),
+    "depth_noise_quadratic": (0.0, 0.1),
+    "depth_quantization": (0.0, 0.05),
+    "missing_fraction": (0.0, 1.0),
+    "edge_threshold": (0.0, 1.0),
+    "extrinsic_translation_error": (0.0, 0.1),
+    "extrinsic_rotation_error_deg": (0.0, 10.0),
+    "color_gain_std": (0.0, 1.0),
+    "color_offset_std": (0.0, 128.0),
+    "lighting_gradient": (0.0, 1.0),
+    "brightness_jitter": (0.0, 1.0),
+    "seal_strictness": (0.0, 1.0),
+    "seal_failure_prob": (0.0, 1.0),
+    "protective_stop_prob": (0.0, 1.0),
+    "cup_compliance": (0.0, 0.1),
+}
 
 
 @dataclass(frozen=True)
@@ -128,8 +151,20 @@ class RealityGap:
     cup_compliance: float = 0.02
 
     def __post_init__(self):
-        if self.scale < 0:
-            raise ValueError(f"RealityGap.scale must be >= 0, got {self.scale}.")
+        for name, (lo, hi) in _GAP_RANGES.items():
+            v = getattr(self, name)
+            if not (isinstance(v, numbers.Real) and not isinstance(v, bool)
+                    and lo <= v <= hi):  # NaN fails every comparison
+                raise ValueError(
+                    f"RealityGap.{name} must be a finite number in [{lo:g}, {hi:g}], got {v!r}."
+                )
+        dist = self.distortion
+        if not (len(dist) == 5 and all(isinstance(v, numbers.Real) and not isinstance(v, bool)
+                                       and abs(v) <= 1.0 for v in dist)):
+            raise ValueError(
+                f"RealityGap.distortion must be 5 finite lens coefficients (k1, k2, p1, p2, k3) "
+                f"each within [-1, 1], got {dist!r}."
+            )
 
     def s(self, value: float) -> float:
         """``value`` scaled by the gap size."""

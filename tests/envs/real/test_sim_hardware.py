@@ -168,3 +168,27 @@ def test_porous_objects_never_seal_in_the_simulated_real_cell():
         assert env.config["porous_fraction"] == 0.34
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("field, value", [
+    ("scale", float("nan")), ("scale", float("inf")), ("scale", -1.0), ("scale", "1"),
+    ("missing_fraction", 1.5), ("seal_failure_prob", float("nan")),
+    ("extrinsic_translation_error", 1e308), ("cup_compliance", -0.01), ("scale", True),
+    ("distortion", (float("nan"), 0, 0, 0, 0)), ("distortion", (0.1, 0.2)),
+])
+def test_reality_gap_refuses_non_finite_and_out_of_range_values(field, value):
+    from csar_torchrl.envs.real.sim_hardware import RealityGap
+
+    with pytest.raises(ValueError, match=f"RealityGap.{field}"):
+        RealityGap(**{field: value})
+
+
+def test_reality_gap_ranges_cover_every_scalar_field():
+    import dataclasses
+
+    from csar_torchrl.envs.real.sim_hardware import _GAP_RANGES, RealityGap
+
+    scalars = {f.name for f in dataclasses.fields(RealityGap)} - {"distortion"}
+    assert scalars == set(_GAP_RANGES)
+    RealityGap()  # the defaults are inside their ranges
+    RealityGap(scale=0.0)
