@@ -35,6 +35,7 @@ examples and API docs):
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -62,6 +63,24 @@ _CONNECT_FIX = (
     "released, an e-Series is in Remote Control mode (pendant, top right), and no other RTDE "
     "client (a ROS driver, another script) holds the RTDE input registers"
 )
+
+
+_SCRIPT_FIX = ("check the network, that the robot is in Remote Control mode and that no other "
+               "client took over the RTDE registers")
+
+
+@contextlib.contextmanager
+def _as_hardware_error(doing: str, fix: str):
+    """ur_rtde and its sockets raise ``RuntimeError`` / ``OSError`` (``Operation canceled``
+    from a peer that never answers); inside this block they become a
+    :class:`~csar_torchrl.envs.real.interfaces.HardwareError` saying what was being done and
+    what to check. The project's own errors pass unchanged."""
+    try:
+        yield
+    except HardwareError:
+        raise
+    except (RuntimeError, OSError) as err:
+        raise HardwareError(f"ur_rtde failed while {doing}: {err}. Fix: {fix}.") from err
 
 
 class URRTDEArm(ArmDriver):
@@ -166,7 +185,7 @@ class URRTDEArm(ArmDriver):
     def _apply_program_settings(self) -> None:
         """``setTcp``, ``setPayload``, ``setWatchdog``: settings of the running control script,
         applied at start and after every re-upload."""
-        with self._lock:
+        with self._lock, _as_hardware_error("setting TCP, payload and watchdog", _SCRIPT_FIX):
             if self.tcp_offset is not None and self.control.setTcp(self.tcp_offset) is False:
                 raise HardwareError("ur_rtde setTcp() returned False; check the TCP offset.")
             if self.payload is not None:
@@ -179,7 +198,7 @@ class URRTDEArm(ArmDriver):
 
     def _reupload_and_wait(self, timeout: float = SCRIPT_START_TIMEOUT_S) -> bool:
         """Re-upload the control script, wait until it runs, set TCP/payload/watchdog again."""
-        with self._lock:
+        with self._lock, _as_hardware_error("re-uploading the control script", _SCRIPT_FIX):
             if self.control.reuploadScript() is False:
                 return False
         deadline = time.monotonic() + timeout
@@ -273,7 +292,7 @@ class URRTDEArm(ArmDriver):
         target = [float(v) for v in target]
         timeout = float(timeout if timeout is not None else 30.0)
         self._ensure_ready(kind)  # may wait for a re-upload: not under the lock
-        with self._lock:
+        with self._lock, _as_hardware_error(f"sending {kind}", _SCRIPT_FIX):
             before = self.control.getAsyncOperationProgressEx()
             move = self.control.moveL if kind == "moveL" else self.control.moveJ
             ok = move(target, float(speed), float(acceleration), True)
@@ -385,8 +404,13 @@ class URRTDEArm(ArmDriver):
                 return True
             return self._reupload_and_wait()
         deadline = time.monotonic() + timeout
-        if not self.dashboard.isConnected():
-            self.dashboard.connect()
+        with _as_hardware_error(
+            "connecting to the UR Dashboard Server (port 29999) to unlock the protective stop",
+            "check that the controller is on the network and its Dashboard Server answers "
+            "(an e-Series in Remote Control mode); unlock the stop on the pendant meanwhile",
+        ):
+            if not self.dashboard.isConnected():
+                self.dashboard.connect()
         while time.monotonic() < deadline:
             since = time.monotonic() - (self._pstop_seen_at or time.monotonic())
             if since < UNLOCK_DELAY_S:

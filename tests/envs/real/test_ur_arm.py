@@ -525,3 +525,53 @@ def test_constructor_errors_are_wrapped_with_the_fix():
     with pytest.raises(HardwareError, match=r"RTDEReceiveInterface\('127.0.0.1'\) failed: .*"
                                             r"30004.*Remote Control mode"):
         URRTDEArm("127.0.0.1")
+
+
+class _SilentServer:
+    """Accepts connections and never says a word (no Dashboard Server greeting)."""
+
+    def __init__(self):
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(4)
+        self.port = self.sock.getsockname()[1]
+        self.conns = []
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self):
+        try:
+            while True:
+                self.conns.append(self.sock.accept()[0])
+        except OSError:
+            pass
+
+    def close(self):
+        for c in self.conns:
+            c.close()
+        self.sock.close()
+
+
+def test_a_dashboard_that_never_greets_is_a_hardware_error_within_seconds(cell):
+    silent = _SilentServer()
+    arm = URRTDEArm(control=cell.control, receive=cell.receive, watchdog_frequency=5.0,
+                    dashboard=dashboard_client.DashboardClient("127.0.0.1", silent.port))
+    try:
+        cell.c.pstop_after = 0.02
+        with pytest.raises(ProtectiveStopError):
+            arm.move_linear([0.45, 0.0, 0.1, np.pi, 0, 0], speed=0.1, acceleration=0.5)
+        t0 = time.monotonic()
+        with pytest.raises(HardwareError, match="Dashboard Server.*Fix"):
+            arm.recover_from_protective_stop(timeout=5.0)
+        assert time.monotonic() - t0 < 10.0
+    finally:
+        arm.close()
+        silent.close()
+
+
+def test_a_runtime_error_from_ur_rtde_during_a_move_is_a_hardware_error(arm, cell, monkeypatch):
+    def boom(*a, **k):
+        raise RuntimeError("RTDE control script is not running!")
+
+    monkeypatch.setattr(cell.control, "moveL", boom)
+    with pytest.raises(HardwareError, match="sending moveL.*not running.*Fix"):
+        arm.move_linear([0.45, 0.0, 0.25, np.pi, 0, 0], speed=0.1, acceleration=0.5)
