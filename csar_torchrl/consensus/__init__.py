@@ -3,8 +3,15 @@
 Imports only torch, tensordict and torchrl; knows nothing of envs, modules or training.
 """
 
-from .collectives import all_gather_bytes, all_gather_json, broadcast_bytes, broadcast_json
+from .collectives import (
+    DEFAULT_MAX_MESSAGE_BYTES,
+    all_gather_bytes,
+    all_gather_json,
+    broadcast_bytes,
+    broadcast_json,
+)
 from .distributed import DistributedConsensusMixer
+from .finite import NonFiniteAgentError
 from .functional import consensus_step, mixing_matrix_power
 from .graph import WEIGHT_RULES
 from .hooks import ConsensusHook
@@ -20,10 +27,12 @@ from .topology import Topology
 from .topology_schedule import TopologySchedule
 
 __all__ = [
+    "DEFAULT_MAX_MESSAGE_BYTES",
     "DEFAULT_TIMEOUT_S",
     "ConsensusHook",
     "ConsensusPeerError",
     "DistributedConsensusMixer",
+    "NonFiniteAgentError",
     "init_consensus_process_group",
     "all_gather_bytes",
     "all_gather_json",

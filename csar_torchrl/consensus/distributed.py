@@ -24,6 +24,14 @@ Starting the group (rendezvous, the store's bind address, timeouts, security) is
 :mod:`csar_torchrl.consensus.process_group`; the pickle-free byte / JSON exchanges between ranks
 are :mod:`csar_torchrl.consensus.collectives`. Nothing is unpickled from a peer: the mixer
 exchanges tensors only.
+
+Non-finite values (:mod:`csar_torchrl.consensus.finite`): before a mix every rank checks its own
+agent and the ranks exchange one ``int64`` each (0, or 1 + the index of the first non-finite
+tensor); if any rank holds NaN or inf, every rank raises
+:class:`~csar_torchrl.consensus.NonFiniteAgentError` naming it, before anything is written, and
+the group stays usable. Every chunk received from the peers is checked as well: a peer that
+sends NaN or inf although it announced finite values raises
+:class:`~csar_torchrl.consensus.ConsensusPeerError` naming it, and the chunk is not written.
 """
 
 from __future__ import annotations
@@ -36,7 +44,8 @@ import torch.distributed as dist
 from torch import nn
 
 from .aliases import diverged_copies
-from .collectives import all_gather_flat, all_gather_json
+from .collectives import DEFAULT_MAX_MESSAGE_BYTES, all_gather_flat, all_gather_json
+from .finite import NonFiniteAgentError, find_nonfinite, nonfinite_message
 from .functional import mixing_matrix_power
 from .layout import ParameterLayout, named_module_tensors
 from .process_group import ConsensusPeerError
@@ -71,11 +80,22 @@ class DistributedConsensusMixer:
             (seconds); default: the group's timeout (``init_consensus_process_group``'s).
         chunk_numel (int): elements per all_gather (default 2**20): a mix is a few collectives
             over chunks, each rank keeps only an M x chunk receive buffer.
+        check_finite (bool): refuse a mix while any rank holds NaN or inf, and check every
+            chunk received from the peers (see the module docstring). Must be the same on
+            every rank. Default ``True``.
+        agent_names (sequence of str, optional): one name per rank (e.g. the robots), used in
+            error messages.
+        max_message_bytes (int): the longest set-up message (JSON) accepted from a peer
+            (default :data:`~csar_torchrl.consensus.DEFAULT_MAX_MESSAGE_BYTES`).
 
     Raises:
         ConsensusPeerError: from :meth:`mix` when a peer died, hung past the timeout or cannot
-            be reached. The group is then unusable; restart the job (e.g. ``torchrun
-            --max-restarts``) from the last checkpoints.
+            be reached, or sent a malformed message or non-finite parameters. The group is then
+            unusable; restart the job (e.g. ``torchrun --max-restarts``) from the last
+            checkpoints.
+        NonFiniteAgentError: from :meth:`mix`, on every rank, when a rank's agent holds NaN or
+            inf; nothing was written and the group is still usable (restore that rank's agent
+            from its checkpoint, on every rank the same step, and go on).
 
     Examples:
         >>> # on every rank, after init_consensus_process_group():
@@ -93,6 +113,9 @@ class DistributedConsensusMixer:
         group=None,
         timeout_s: float | None = None,
         chunk_numel: int = 1 << 20,
+        check_finite: bool = True,
+        agent_names: list[str] | None = None,
+        max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
     ) -> None:
         if chunk_numel < 1:
             raise ValueError(f"chunk_numel must be >= 1, got {chunk_numel}.")
@@ -125,6 +148,12 @@ class DistributedConsensusMixer:
         self.include_buffers = include_buffers
         self.num_mixes = 0
         self.chunk_numel = int(chunk_numel)
+        self.check_finite = bool(check_finite)
+        if agent_names is not None and len(agent_names) != self._num_agents:
+            raise ValueError(f"agent_names must give {self._num_agents} names, one per rank, got "
+                             f"{len(agent_names)}.")
+        self.agent_names = None if agent_names is None else [str(n) for n in agent_names]
+        self.max_message_bytes = int(max_message_bytes)
         named = self._named()
         self._layout = ParameterLayout(list(named), named, num_rows=1,
                                        block_numel=self.chunk_numel)
@@ -141,8 +170,16 @@ class DistributedConsensusMixer:
         layout = self._layout.signature()
         topo = topology.adjacency.tolist() if isinstance(topology, Topology) else None
         mine = {"layout": layout, "topology": topo, "steps": self.steps,
-                "include_buffers": self.include_buffers}
-        everyone = all_gather_json(mine, group=self.group)
+                "include_buffers": self.include_buffers, "check_finite": self.check_finite}
+        everyone = all_gather_json(mine, group=self.group, max_bytes=self.max_message_bytes)
+        for r, theirs in enumerate(everyone):
+            if not (isinstance(theirs, dict) and set(theirs) == set(mine)
+                    and isinstance(theirs["layout"], list)
+                    and all(isinstance(x, str) for x in theirs["layout"])):
+                raise ConsensusPeerError(
+                    f"rank {self.rank}: rank {r}'s set-up message is not the mixer's (expected "
+                    f"an object with keys {sorted(mine)} and a list of strings as layout). Fix: "
+                    "run the same csar_torchrl version on every rank.")
         for r, theirs in enumerate(everyone):
             if theirs["layout"] != everyone[0]["layout"]:
                 diff = next(
@@ -154,7 +191,7 @@ class DistributedConsensusMixer:
                     f"rank 0 {diff[0]} vs rank {r} {diff[1]}). Fix: every rank must build the "
                     "same network with the same config."
                 )
-            for key in ("topology", "steps", "include_buffers"):
+            for key in ("topology", "steps", "include_buffers", "check_finite"):
                 if theirs[key] != everyone[0][key]:
                     raise ValueError(
                         f"rank {r} uses a different {key} from rank 0. Fix: pass the same "
@@ -224,7 +261,11 @@ class DistributedConsensusMixer:
         """All-gather the agents' parameters and apply this rank's row of ``W ** steps``.
 
         Raises:
-            ConsensusPeerError: a peer died, hung past the timeout, or is unreachable.
+            ConsensusPeerError: a peer died, hung past the timeout, or is unreachable, sent an
+                invalid finiteness flag, or sent NaN / inf although it announced finite values
+                (that chunk and the later ones are not written).
+            NonFiniteAgentError: (``check_finite``) some rank's agent holds NaN or inf: raised
+                on every rank, naming the rank(s) and tensor(s), before anything is written.
         """
         topo = topology if topology is not None else self.topology_at(step)
         if topo.num_agents != self._num_agents:
@@ -234,6 +275,8 @@ class DistributedConsensusMixer:
             w_row = mixing_matrix_power(topo, self.steps)[self.rank].view(1, -1)
             self._w_cache = {topo: w_row}
         m = self._num_agents
+        if self.check_finite:
+            self._refuse_nonfinite()
 
         # Chunked (pipelines better than one huge collective and needs only M x chunk of
         # memory): gather chunk c of every rank, then overwrite our own chunk c with
@@ -246,6 +289,8 @@ class DistributedConsensusMixer:
                     need, dtype=g.dtype, device=g.device)
             gathered = recv[: m * x.shape[1]].view(m, x.shape[1])
             self._gather(gathered, x[0])
+            if self.check_finite:
+                self._check_received(gathered)
             torch.mm(w_row.to(device=g.device, dtype=g.dtype), gathered, out=y)
 
         self._layout.apply([self._named()], combine, self._scratch, what="rank")
@@ -269,6 +314,48 @@ class DistributedConsensusMixer:
             total += float(sq.item())
         return total ** 0.5
 
+    def _refuse_nonfinite(self) -> None:
+        # one int64 per rank: 0 = finite, 1 + i = tensor i is not; every rank then agrees
+        names = self.mixed_names
+        bad = find_nonfinite([self._named()], names)
+        mine = torch.tensor([names.index(bad[0]) + 1 if bad else 0], dtype=torch.int64,
+                            device=self._flag_device())
+        flags = torch.empty(self._num_agents, dtype=torch.int64, device=mine.device)
+        self._gather(flags, mine, what="consensus all_gather of the finiteness flags")
+        culprits = {}
+        for r, f in enumerate(flags.tolist()):
+            if not 0 <= f <= len(names):
+                raise ConsensusPeerError(
+                    f"rank {self.rank}/{self._num_agents}: rank {r} sent finiteness flag {f} at "
+                    f"mix {self.num_mixes}, not in [0, {len(names)}]. Fix: run the same "
+                    "csar_torchrl version on every rank.")
+            if f:
+                culprits[r] = names[f - 1]
+        if culprits:
+            raise NonFiniteAgentError(
+                nonfinite_message(culprits, who="rank", names=self.agent_names,
+                                  where=f"mix {self.num_mixes} (on rank {self.rank})"),
+                agents=culprits)
+
+    def _flag_device(self) -> torch.device:
+        if dist.get_backend(self.group) == "nccl":
+            return torch.device("cuda", torch.cuda.current_device())
+        return torch.device("cpu")
+
+    def _check_received(self, gathered: torch.Tensor) -> None:
+        sums = gathered.sum(1)  # one pass, no allocation; NaN / inf make a row's sum non-finite
+        if bool(torch.isfinite(sums).all()):
+            return
+        rows = [r for r, ok in enumerate(torch.isfinite(gathered).all(1).tolist()) if not ok]
+        if not rows:
+            return  # a finite row whose sum overflowed
+        raise ConsensusPeerError(
+            f"rank {self.rank}/{self._num_agents}: rank(s) {rows} sent NaN or inf parameters "
+            f"at mix {self.num_mixes} although they announced finite ones (a peer running "
+            "without check_finite, or corrupted data). This chunk and the later ones were not "
+            "written; chunks before it are mixed. Fix: run every rank with check_finite=True "
+            "and restart the job from the last checkpoints.")
+
     def _reduce(self, t: torch.Tensor) -> None:
         try:
             dist.all_reduce(t, group=self.group)
@@ -278,13 +365,14 @@ class DistributedConsensusMixer:
                 f"process died, hung or is unreachable. Cause: {type(e).__name__}: "
                 f"{str(e).splitlines()[0] if str(e) else ''}") from e
 
-    def _gather(self, out: torch.Tensor, mine: torch.Tensor) -> None:
+    def _gather(self, out: torch.Tensor, mine: torch.Tensor, *,
+                what: str = "consensus all_gather") -> None:
         t0 = time.monotonic()
         try:
             all_gather_flat(out.view(-1), mine, group=self.group)
         except Exception as e:  # noqa: BLE001 - DistBackendError, DistNetworkError, ...
             raise ConsensusPeerError(
-                f"rank {self.rank}/{self._num_agents}: consensus all_gather failed after "
+                f"rank {self.rank}/{self._num_agents}: {what} failed after "
                 f"{time.monotonic() - t0:.1f} s (timeout {self._timeout_text()}) at mix "
                 f"{self.num_mixes}: a peer process died, hung or is unreachable. The process "
                 "group is unusable now: stop this process and restart the job (torchrun "

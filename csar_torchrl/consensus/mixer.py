@@ -10,7 +10,7 @@ collector's policy -- reads the mixed values, whether it was built before or aft
 
 :func:`~csar_torchrl.consensus.functional.consensus_step` is the same transform, functional, on
 a stacked parameter TensorDict; the checks on the M agents are
-:mod:`csar_torchrl.consensus.agents`. (About 400 lines, 120 of them docstrings: the class's
+:mod:`csar_torchrl.consensus.agents`. (About 440 lines, 130 of them docstrings: the class's
 runnable Example and the contracts of :meth:`ConsensusMixer.verify` and the CTA gradient checks.)
 """
 
@@ -24,6 +24,7 @@ from torch import nn
 
 from . import agents as _agents
 from .aliases import diverged_copies
+from .finite import NonFiniteAgentError, find_nonfinite, nonfinite_message
 from .functional import mixing_matrix_power
 from .layout import ParameterLayout, named_module_tensors
 from .topology import Topology
@@ -78,6 +79,16 @@ class ConsensusMixer:
         loss_modules (sequence of nn.Module, optional): one module per agent that reads the
             agent's parameters (e.g. each agent's ``DQNLoss``); :meth:`verify` checks them by
             default.
+        check_finite (bool): before a mix that writes (``W ** steps`` is not the identity),
+            check that every mixed value of every agent is finite and otherwise raise
+            :class:`~csar_torchrl.consensus.NonFiniteAgentError` with nothing written (one NaN
+            would reach every agent in one mix). Default ``True``.
+        agent_names (sequence of str, optional): one name per agent (e.g. the robots), used in
+            error messages.
+
+    Raises:
+        NonFiniteAgentError: from :meth:`mix` when an agent holds NaN or inf; the message
+            names the agent and the tensor; no agent was changed.
 
     Examples:
         >>> import torch
@@ -106,6 +117,8 @@ class ConsensusMixer:
         steps: int = 1,
         block_bytes: int = _DEFAULT_BLOCK_BYTES,
         loss_modules: Sequence[nn.Module] | None = None,
+        check_finite: bool = True,
+        agent_names: Sequence[str] | None = None,
     ) -> None:
         if not isinstance(steps, int) or steps < 1:
             raise ValueError(f"steps must be an int >= 1, got {steps!r}. Fix: steps=1.")
@@ -136,6 +149,11 @@ class ConsensusMixer:
             self._track_gradients()
         self.topology = topology
         self.loss_modules = None if loss_modules is None else self._check_losses(loss_modules)
+        self.check_finite = bool(check_finite)
+        if agent_names is not None and len(agent_names) != self._num_agents:
+            raise ValueError(f"agent_names must give {self._num_agents} names, one per agent, "
+                             f"got {len(agent_names)}.")
+        self.agent_names = None if agent_names is None else [str(n) for n in agent_names]
 
     # ------------------------------------------------------------------ set-up
     def _block_numel(self, element_size: int) -> int:
@@ -289,6 +307,11 @@ class ConsensusMixer:
         Keyword Args:
             step (int, optional): evaluate a topology schedule at this step instead of
                 :attr:`num_mixes`.
+
+        Raises:
+            NonFiniteAgentError: an agent holds NaN or inf (with ``check_finite``); raised
+                before anything is written, so every agent (and :attr:`num_mixes`) is as
+                before the call.
         """
         topo = topology if topology is not None else self.topology_at(step)
         if topo.num_agents != self._num_agents:
@@ -300,9 +323,20 @@ class ConsensusMixer:
             return self._weights(topo, g.dtype, g.device)
 
         if any(weights(g) is not None for g in self._layout.groups):
-            self._layout.mix_rows(self._current(), weights, self._scratch)
+            current = self._current()
+            if self.check_finite:
+                self._refuse_nonfinite(current)
+            self._layout.mix_rows(current, weights, self._scratch)
         self._fresh = [False] * len(self._fresh)
         self.num_mixes += 1
+
+    def _refuse_nonfinite(self, current: list[dict[str, torch.Tensor]]) -> None:
+        bad = find_nonfinite(current, self.mixed_names,
+                             num_rows=self._num_agents if self._stacked else None)
+        if bad:
+            raise NonFiniteAgentError(
+                nonfinite_message(bad, who="agent", names=self.agent_names,
+                                  where=f"mix {self.num_mixes}"), agents=bad)
 
     def agents_without_fresh_gradients(self) -> list[int]:
         """Agents none of whose parameters received a gradient since the last :meth:`mix`.

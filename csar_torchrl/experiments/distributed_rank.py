@@ -231,7 +231,8 @@ class RankCollectives:
         cfg = self.cfg.consensus
         mixer = DistributedConsensusMixer(
             self._net, self.topology, include_buffers=bool(cfg.include_buffers),
-            steps=int(cfg.get("steps", 1)), group=self.group)
+            steps=int(cfg.get("steps", 1)), group=self.group,
+            agent_names=[self.names[r] for r in self.members])  # group rank i = members[i]
         mixer.timeout_s = float(self.cfg.dist.timeout_s)  # the group's timeout, for its errors
         return mixer
 

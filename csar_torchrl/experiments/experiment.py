@@ -234,7 +234,8 @@ def train(
                                  weights=cfg.consensus.weights,
                                  center_self_weight=cfg.consensus.get("center_self_weight"))
         mixer = ConsensusMixer([a.net for a in agents], topology,
-                               include_buffers=bool(cfg.consensus.include_buffers))
+                               include_buffers=bool(cfg.consensus.include_buffers),
+                               agent_names=["+".join(sorted(d)) for d in drives])
     loop = CSARLoop(agents, envs=envs, names=layout.names, agent_of_env=layout.agent_of_env,
                     mixer=mixer, order=cfg.consensus.order, mix_every=int(cfg.consensus.every),
                     parallel_envs=bool(cfg.parallel_envs), env_factories=factories,
