@@ -42,6 +42,25 @@ def _show(value: Any) -> str:
     return repr(value) if isinstance(value, str) else str(value)
 
 
+def _kind(value: Any) -> str:
+    """What a value of the wrong type is, for a message: ``"a string"``, ``"a section"``."""
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, Mapping):
+        return "a section"
+    if isinstance(value, (list, tuple)):
+        return "a list"
+    if isinstance(value, float) and not math.isfinite(value):
+        return "a non-finite number"
+    if isinstance(value, float):
+        return "a float"
+    if isinstance(value, int):
+        return "an integer"
+    return f"a {type(value).__name__}"
+
+
 class Rule(abc.ABC):
     """What a value must be; :meth:`check` returns ``None`` or the problem."""
 
@@ -52,7 +71,11 @@ class Rule(abc.ABC):
         """``None`` when ``value`` is valid, else what it must be."""
         if value is None:
             return None if self.null else f"must be {self.want()}, not null"
-        return None if self.accepts(value) else f"must be {self.want()}"
+        return None if self.accepts(value) else self.problem(value)
+
+    def problem(self, value: Any) -> str:
+        """What is wrong with a (non-null) value that :meth:`accepts` refuses."""
+        return f"must be {self.want()}"
 
     @abc.abstractmethod
     def describe(self) -> str:
@@ -88,13 +111,23 @@ class Float(Rule):
     def describe(self) -> str:
         parts = []
         if self.lo is not None:
-            parts.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
+            parts.append(f"{'>' if self.lo_open else '>='} {self._bound(self.lo)}")
         if self.hi is not None:
-            parts.append(f"{'<' if self.hi_open else '<='} {self.hi:g}")
+            parts.append(f"{'<' if self.hi_open else '<='} {self._bound(self.hi)}")
         return " ".join([self.kind, " and ".join(parts)]).strip()
+
+    @staticmethod
+    def _bound(bound: float) -> str:
+        """An integer bound in full (``4294967295``, not ``4.29497e+09``), a float as ``:g``."""
+        return str(bound) if isinstance(bound, int) else f"{bound:g}"
 
     def _typed(self, value: Any) -> bool:
         return _is_number(value) and math.isfinite(value)
+
+    def problem(self, value: Any) -> str:
+        if not self._typed(value):  # a string, a bool, nan / inf, a float for an integer
+            return f"must be {self.want()}, not {_kind(value)}"
+        return f"must be {self.want()}"
 
     def accepts(self, value: Any) -> bool:
         if self.also and isinstance(value, self.also):
@@ -129,6 +162,9 @@ class Bool(Rule):
     def accepts(self, value: Any) -> bool:
         return isinstance(value, bool)
 
+    def problem(self, value: Any) -> str:
+        return f"must be {self.want()}, not {_kind(value)}"
+
 
 class Str(Rule):
     """A string (e.g. a path)."""
@@ -139,9 +175,16 @@ class Str(Rule):
     def accepts(self, value: Any) -> bool:
         return isinstance(value, str)
 
+    def problem(self, value: Any) -> str:
+        return f"must be {self.want()}, not {_kind(value)}"
+
 
 class Choice(Rule):
-    """One of ``options`` (same type: ``1`` is not ``true``)."""
+    """One of ``options`` (same type: ``1`` is not ``true``).
+
+    A value of another type than string options (a number, ``nan``, a section) is told it must
+    be a string, not that it is none of the options.
+    """
 
     def __init__(self, *options: Any, null: bool = False, doc: str = "") -> None:
         super().__init__(null=null, doc=doc)
@@ -153,21 +196,34 @@ class Choice(Rule):
     def accepts(self, value: Any) -> bool:
         return any(value == o and type(value) is type(o) for o in self.options)
 
+    def problem(self, value: Any) -> str:
+        if all(isinstance(o, str) for o in self.options) and not isinstance(value, str):
+            names = " | ".join(self.options)
+            return f"must be a string ({names}){' or null' if self.null else ''}, " \
+                   f"not {_kind(value)}"
+        return f"must be {self.want()}"
+
 
 class ListOf(Rule):
-    """A list whose items all satisfy ``item`` (at least ``min_len`` of them)."""
+    """A list whose items all satisfy ``item`` (``min_len`` to ``max_len`` of them)."""
 
-    def __init__(self, item: Rule, *, min_len: int = 0, null: bool = False,
-                 doc: str = "") -> None:
+    def __init__(self, item: Rule, *, min_len: int = 0, max_len: int | None = None,
+                 null: bool = False, doc: str = "") -> None:
         super().__init__(null=null, doc=doc)
-        self.item, self.min_len = item, min_len
+        self.item, self.min_len, self.max_len = item, min_len, max_len
 
     def describe(self) -> str:
-        n = f"at least {self.min_len} " if self.min_len else ""
+        if self.max_len is not None and self.max_len == self.min_len:
+            n = f"{self.min_len} "
+        elif self.max_len is not None:
+            n = f"{self.min_len} to {self.max_len} "
+        else:
+            n = f"at least {self.min_len} " if self.min_len else ""
         return f"a list of {n}items that are each {self.item.want()}"
 
     def accepts(self, value: Any) -> bool:
-        return isinstance(value, (list, tuple)) and len(value) >= self.min_len
+        return (isinstance(value, (list, tuple)) and len(value) >= self.min_len
+                and (self.max_len is None or len(value) <= self.max_len))
 
     def check(self, value: Any) -> str | None:
         bad = super().check(value)
@@ -183,13 +239,25 @@ class ListOf(Rule):
 class Kwargs:
     """A section of keyword arguments for ``target`` (default: the section's ``_target_``).
 
-    Keys must be parameters of the target (unless it takes ``**kwargs``); ``rules`` check the
-    values of some of them.
+    Keys must be parameters of the target (unless it takes ``**kwargs`` and is not one of
+    ``closed``); ``rules`` check the values of some of them. A rule may be a :class:`Kwargs`
+    itself: a sub-section of keyword arguments (e.g. ``env.real.motion``, MotionOptions' fields),
+    which may also be null when ``null`` is set on it.
+
+    Keyword Args:
+        target: the class or function (or its dotted path) the section builds.
+        closed: targets whose ``**kwargs`` only catch keywords they refuse (RealUR5Env's
+            renamed options): their keys must be named parameters all the same.
+        hints: unknown key -> what to write instead (e.g. where a renamed option went).
+        null: as a rule inside another :class:`Kwargs`: the sub-section may be null.
     """
 
-    def __init__(self, rules: Mapping[str, Rule] | None = None, *,
-                 target: Callable[..., Any] | str | None = None) -> None:
+    def __init__(self, rules: Mapping[str, Rule | Kwargs] | None = None, *,
+                 target: Callable[..., Any] | str | None = None,
+                 closed: Sequence[Callable[..., Any]] = (),
+                 hints: Mapping[str, str] | None = None, null: bool = False) -> None:
         self.rules, self.target = dict(rules or {}), target
+        self.closed, self.hints, self.null = tuple(closed), dict(hints or {}), null
 
 
 def _plain(cfg: Any) -> Any:
@@ -221,28 +289,35 @@ def _suggest(key: str, known: Iterable[str]) -> str:
 
 
 def _check_kwargs(prefix: str, section: Any, spec: Kwargs, errors: list[str]) -> None:
-    if not isinstance(section, Mapping):
-        errors.append(f"{prefix}={_show(section)}: must be a section of keyword arguments")
+    target = spec.target or (section.get("_target_") if isinstance(section, Mapping) else None)
+    try:
+        resolved = _resolve_target(target) if target is not None else None
+        names, var_kw = _parameters(resolved) if resolved is not None else (set(), True)
+    except (ImportError, AttributeError, ValueError, TypeError) as err:
+        errors.append(f"{prefix}._target_={_show(target)}: cannot be imported ({err})")
         return
-    target = spec.target or section.get("_target_")
-    if target is not None:
-        try:
-            resolved = _resolve_target(target)
-            names, var_kw = _parameters(resolved)
-        except (ImportError, AttributeError, ValueError, TypeError) as err:
-            errors.append(f"{prefix}._target_={_show(target)}: cannot be imported ({err})")
-            return
-        if not var_kw:
-            for key in section:
-                if key not in names and key not in _HYDRA_KEYS:
-                    errors.append(
-                        f"{prefix}.{key}: unknown key ({getattr(resolved, '__name__', target)} "
-                        f"takes {', '.join(sorted(names))}){_suggest(key, names)}")
+    name = getattr(resolved, "__name__", target)
+    if not isinstance(section, Mapping):
+        takes = f" ({name}: {', '.join(sorted(names))})" if names else ""
+        errors.append(f"{prefix}={_show(section)}: must be a section of keyword "
+                      f"arguments{takes}, not {_kind(section)}")
+        return
+    if resolved is not None and (not var_kw or resolved in spec.closed):
+        for key in section:
+            if key not in names and key not in _HYDRA_KEYS:
+                hint = f"; {spec.hints[key]}" if key in spec.hints else _suggest(key, names)
+                errors.append(f"{prefix}.{key}: unknown key ({name} takes "
+                              f"{', '.join(sorted(names))}){hint}")
     for key, rule in spec.rules.items():
-        if key in section:
-            bad = rule.check(section[key])
-            if bad:
-                errors.append(rule.message(f"{prefix}.{key}", section[key], bad))
+        if key not in section:
+            continue
+        if isinstance(rule, Kwargs):
+            if section[key] is not None or not rule.null:
+                _check_kwargs(f"{prefix}.{key}", section[key], rule, errors)
+            continue
+        bad = rule.check(section[key])
+        if bad:
+            errors.append(rule.message(f"{prefix}.{key}", section[key], bad))
 
 
 def _walk(prefix: str, node: Any, schema: Mapping[str, Any], errors: list[str]) -> None:

@@ -21,11 +21,12 @@ from csar_torchrl.modules.precision import (
     resolve_precision,
 )
 from csar_torchrl.modules.qmap_filter import QMAP_FILTER_MODES, QMapFilter, SealFilter
-from csar_torchrl.modules.suction_net import SuctionNet
+from csar_torchrl.modules.suction_net import SuctionNet, min_heightmap_size
 from csar_torchrl.modules.symmetrize import D4Average
 
 __all__ = [
     "SuctionNet",
+    "min_heightmap_size",
     "D4Average",
     "QMapFilter",
     "QMAP_FILTER_MODES",

@@ -16,6 +16,7 @@ observations as they are):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -23,11 +24,39 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["SuctionNet"]
+__all__ = ["SuctionNet", "min_heightmap_size"]
 
 _IMAGENET_MEAN = (0.485, 0.456, 0.406)
 _IMAGENET_STD = (0.229, 0.224, 0.225)
 _VARIANTS = ("paper", "lite")
+#: output stride of the paper variant's ResNet-18 trunks
+_PAPER_STRIDE = 32
+#: smallest heightmap side SuctionNet builds for
+_MIN_SIDE = 8
+
+
+def min_heightmap_size(variant: str = "paper", *, lite_stride: int = 4,
+                       zoom: float | None = None) -> int:
+    """The smallest heightmap side a :class:`SuctionNet` of this shape trains on.
+
+    The trunks' coarse map (``floor(side * zoom)`` pixels at the trunks' output stride: 32 for
+    ``"paper"``, ``lite_stride`` for ``"lite"``) must have at least 2 cells a side: at 1x1 the
+    Q map is one value upsampled to every pixel, and BatchNorm refuses to train on a batch of
+    one such map ("Expected more than 1 value per channel"). The net also needs a side >= 8.
+
+    Examples:
+        >>> min_heightmap_size("paper"), min_heightmap_size("paper", zoom=1.0)
+        (17, 33)
+        >>> min_heightmap_size("lite", lite_stride=8), min_heightmap_size("lite", lite_stride=2)
+        (9, 8)
+    """
+    stride = _PAPER_STRIDE if variant == "paper" else int(lite_stride)
+    zoom = float(zoom if zoom is not None else (2.0 if variant == "paper" else 1.0))
+    # floor(side * zoom) input pixels, ceil(that / stride) cells: > stride pixels for 2 cells
+    side = max(_MIN_SIDE, math.ceil((stride + 1) / zoom) - 1)
+    while int(side * zoom) <= stride:
+        side += 1
+    return side
 
 
 def _resnet18_trunk() -> nn.Sequential:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -15,6 +17,7 @@ from csar_torchrl.experiments.config_validation import (
     ConfigError,
     validate_recipe_config,
 )
+from tests._launch import child_env
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = REPO / "recipes" / "config"
@@ -118,7 +121,7 @@ def test_recipe_script_refuses_bad_config_before_any_work(tmp_path):
     proc = subprocess.run(
         [sys.executable, str(REPO / "recipes" / "csar.py"), "preset=smoke", "checkpoint.every=0",
          f"runs_root={tmp_path / 'runs'}", f"pretrain.cache_dir={tmp_path / 'pre'}"],
-        capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        capture_output=True, text=True, timeout=120, cwd=tmp_path, env=child_env())
     assert proc.returncode == 1
     assert "checkpoint.every=0: must be an integer >= 1" in proc.stderr
     assert not (tmp_path / "pre").exists()
@@ -137,3 +140,198 @@ def test_paper_preset_is_the_papers_scale():
     assert cfg.agent.lr == 1e-4 and cfg.agent.annealing_num_steps == cfg.total_steps == 270
     net = instantiate(cfg.net)
     assert sum(p.numel() for p in net.parameters()) > 20e6  # 2x ResNet-18
+
+
+# ------------------------------------------------------------------ D7: bounds before any work
+# Each of the issue's reproductions passed validation (or got a misleading message) and failed
+# only after the sim pre-training: an overflow, a MemoryError, a 20 GB process, a dry run on a
+# string. Each now fails in the validator, naming the key, the problem and the valid range.
+REPRODUCTIONS = [
+    ("seed=1180591620717411303424",
+     "seed=1180591620717411303424: must be an integer >= 0 and <= 4294967295"),
+    ("agent.batch_size=1000000000",
+     "agent.batch_size=1000000000: must be an integer >= 0 and <= 512"),
+    ("agent.replay_capacity=1e12",
+     "agent.replay_capacity=1000000000000.0: must be an integer >= 1 and <= 1000000, not a float"),
+    ("agent.replay_capacity=1000000000000",
+     "agent.replay_capacity=1000000000000: must be an integer >= 1 and <= 1000000"),
+    ("net.heightmap_size=7", "net.heightmap_size=7: must be an integer >= 8 and <= 512"),
+    ("+env.real.dry_run=maybe",
+     "env.real.dry_run='maybe': must be true or false, not a string"),
+    ("+env.real.motion.travel_speed=nan",
+     "env.real.motion.travel_speed=nan: must be a finite number > 0, not a non-finite number"),
+]
+
+
+@pytest.mark.parametrize("override, message", REPRODUCTIONS)
+def test_issue_reproductions_are_refused_by_the_validator(override, message):
+    cfg = _compose("csar", "preset=smoke", override)
+    with pytest.raises(ConfigError) as err:
+        validate_recipe_config("csar", cfg)
+    assert message in str(err.value)
+    assert "kinematic" not in str(err.value)  # never the sim's motion choice for a real option
+
+
+@pytest.mark.parametrize("override, message", [
+    # every size / count / seed that scales memory or time has an upper bound
+    ("pretrain.seed=4294967296", "pretrain.seed=4294967296: must be an integer >= 0 and <= "),
+    ("seed=-1", "seed=-1: must be an integer >= 0 and <= 4294967295"),
+    ("num_sim=100000", "num_sim=100000: must be an integer >= 0 and <= 64"),
+    ("total_steps=10000000000", "total_steps=10000000000: must be an integer >= 0 and <= 1000000"),
+    ("pretrain.max_steps=10000000", "pretrain.max_steps=10000000: must be an integer >= 1 and <="),
+    ("num_threads=100000", "num_threads=100000: must be an integer >= 1 and <= 256"),
+    ("net.heightmap_size=100000", "net.heightmap_size=100000: must be an integer >= 8 and <= 512"),
+    ("+net.lite_width=100000", "net.lite_width=100000: must be an integer >= 1 and <= 256"),
+    ("net.lite_stride=3", "net.lite_stride=3: must be one of 1, 2, 4, 8"),
+    ("env.sim.num_objects=100000", "env.sim.num_objects=100000: must be an integer >= 1 and <="),
+    ("frozen_eval.num_scenes=100000000", "frozen_eval.num_scenes=100000000: must be an integer"),
+    ("frozen_eval.picks_per_scene=100000", "frozen_eval.picks_per_scene=100000: must be an "),
+    ("+frozen_eval.seed_stream=2147", "frozen_eval.seed_stream=2147: must be an integer >= 0 and "
+                                      "<= 2146"),
+    ("checkpoint.keep=100000", "checkpoint.keep=100000: must be an integer >= 1 and <= 100"),
+    ("agent.annealing_num_steps=10000000000", "agent.annealing_num_steps=10000000000: must be"),
+    ("+env.real.camera_resolution=[100000,100000]",
+     "env.real.camera_resolution=[100000, 100000]: item 0 (100000) must be an integer >= 1 and "
+     "<= 4096"),
+    ("+env.real.camera_resolution=[320]", "env.real.camera_resolution=[320]: must be a list of 2"),
+    # floats are finite, booleans booleans, a number given to a string choice is told so
+    ("env.sim.object_size=inf", "env.sim.object_size=inf: must be a finite number > 0, not a "
+                                "non-finite number"),
+    ("env.sim.motion=nan", "env.sim.motion=nan: must be a string (kinematic | physics), not a "
+                           "non-finite number"),
+    ("env.sim.camera=1", "env.sim.camera=1: must be a string (orthographic | pinhole), not an "
+                         "integer"),
+    ("env.sim.object_set=3", "env.sim.object_set=3: must be a string (one of cubes"),
+    ("+env.sim.motion.travel_speed=nan", "env.sim.motion={'travel_speed': nan}: must be a "
+                                         "string (kinematic | physics), not a section"),
+    ("+env.real.motion=kinematic", "env.real.motion='kinematic': must be a section of keyword "
+                                   "arguments (MotionOptions: descent_speed"),
+    ("+env.real.reset.mode=magic", "env.real.reset.mode='magic': must be one of robot, operator"),
+    ("+env.real.pick.grip_timeout=-1",
+     "env.real.pick.grip_timeout=-1: must be a finite number > 0"),
+    ("+env.real.motion.speed=1", "env.real.motion.speed: unknown key (MotionOptions takes"),
+    ("agent.prioritized=1", "agent.prioritized=1: must be true or false, not an integer"),
+    # RealUR5Env's **kwargs only catch renamed options: unknown keys are caught here, not later
+    ("+env.real.travel_speed=0.3", "env.real.travel_speed: unknown key (RealUR5Env takes"),
+    ("+env.real.travel_speed=0.3", "e.g. +env.real.motion.travel_speed="),
+    ("+env.real.num_object=3", "env.real.num_object: unknown key (RealUR5Env takes"),
+    # across keys: the net's smallest heightmap, the envs' size, the replays' memory
+    ("net.lite_stride=8 net.heightmap_size=8",
+     "net.heightmap_size=8: the lite net (stride 8) needs a heightmap of at least 9 pixels"),
+    ("net.variant=paper net.heightmap_size=16",
+     "net.heightmap_size=16: the paper net (stride 32) needs a heightmap of at least 17 pixels"),
+    ("+pretrain.net.lite_stride=8 net.heightmap_size=8", "smaller pretrain.net.lite_stride"),
+    ("env.sim.heightmap_size=48", "env.sim.heightmap_size=48: the net is built for "
+                                  "net.heightmap_size=32"),
+    ("net.heightmap_size=224 agent.replay_capacity=100000",
+     "agent.replay_capacity=100000: 3 replay(s) of 100000 transitions at 224x224 need ~196"),
+    ("net.heightmap_size=224 pretrain.agent.replay_capacity=100000",
+     "pretrain.agent.replay_capacity=100000: 1 replay(s)"),
+])
+def test_whole_rule_table_has_bounds_and_clear_messages(override, message):
+    cfg = _compose("csar", "preset=smoke", *override.split())
+    with pytest.raises(ConfigError) as err:
+        validate_recipe_config("csar", cfg)
+    assert message in str(err.value)
+
+
+@pytest.mark.parametrize("override", [
+    "net.lite_stride=8 net.heightmap_size=9", "net.variant=paper net.heightmap_size=17",
+    "+env.real.motion.travel_speed=0.25", "+env.real.motion=null", "+env.real.dry_run=true",
+    "seed=4294967295", "net.heightmap_size=224 agent.replay_capacity=100000 "
+                       "+agent.storage=memmap pretrain.agent.replay_capacity=1500",
+])
+def test_values_at_the_bounds_pass(override):
+    validate_recipe_config("csar", _compose("csar", "preset=smoke", *override.split()))
+
+
+@pytest.mark.parametrize("recipe, override, message", [
+    ("pretrain_sim", "seed=1180591620717411303424", "seed=1180591620717411303424: must be"),
+    ("pretrain_sim", "env.heightmap_size=8 net.lite_stride=8",
+     "env.heightmap_size=8: the lite net (stride 8) needs a heightmap of at least 9"),
+    ("pretrain_sim", "env.heightmap_size=224 agent.replay_capacity=1000000",
+     "agent.replay_capacity=1000000: 1 replay(s) of 1000000 transitions at 224x224"),
+    ("pretrain_sim", "agent.batch_size=1000000000", "agent.batch_size=1000000000: must be an "
+                                                    "integer >= 0 and <= 512"),
+    ("csar_distributed", "seed=99999999999", "seed=99999999999: must be an integer >= 0 and"),
+    ("csar_distributed", "+env.real.dry_run=maybe", "env.real.dry_run='maybe': must be true or"),
+    ("csar_distributed", "consensus.steps=100000000", "consensus.steps=100000000: must be an"),
+    ("consensus_cartpole", "buffer.buffer_size=1000000000000", "buffer.buffer_size="),
+    ("consensus_cartpole", "agents.num_agents=100000", "agents.num_agents=100000: must be an"),
+    ("novel_objects", "seeds=[0,5000000000]", "seeds=[0, 5000000000]: item 1 (5000000000) must"),
+    ("novel_objects", "num_picks=1000000000", "num_picks=1000000000: must be an integer >= 1 and"),
+])
+def test_other_recipes_have_the_bounds_too(recipe, override, message):
+    with pytest.raises(ConfigError) as err:
+        validate_recipe_config(recipe, _compose(recipe, "preset=smoke", *override.split()))
+    assert message in str(err.value)
+
+
+def _int_rules(key, spec):
+    from csar_torchrl.experiments.config_rules import Int, Kwargs, ListOf
+
+    if isinstance(spec, Kwargs):
+        for sub, rule in spec.rules.items():
+            yield from _int_rules(f"{key}.{sub}", rule)
+    elif isinstance(spec, ListOf):
+        yield from _int_rules(f"{key}[]", spec.item)
+    elif isinstance(spec, Int):
+        yield key, spec
+
+
+@pytest.mark.parametrize("recipe", SCHEMAS.names())
+def test_every_integer_rule_has_an_upper_bound(recipe):
+    """A new integer option needs its upper bound (a size, count, period or seed)."""
+    unbounded = [k for key, spec in SCHEMAS[recipe].items()
+                 for k, rule in _int_rules(key, spec) if rule.hi is None]
+    assert unbounded == []
+
+
+def test_min_heightmap_size_is_what_the_nets_train_on():
+    """The trunks' coarse map needs 2x2 cells: one side smaller and a batch of one fails."""
+    import torch
+
+    from csar_torchrl.modules import SuctionNet, min_heightmap_size
+
+    for variant, kw in (("lite", {"lite_stride": 8}), ("paper", {})):
+        side = min_heightmap_size(variant, **kw)
+        for h, fits in ((side - 1, False), (side, True)):
+            net = SuctionNet(variant, heightmap_size=h, **kw).train()
+            color = torch.zeros(1, 3, h, h, dtype=torch.uint8)
+            try:
+                net(color, torch.zeros(1, 1, h, h)).sum().backward()
+                ran = True
+            except ValueError:
+                ran = False
+            assert ran == fits, (variant, h)
+
+
+@pytest.mark.parametrize("override, message", REPRODUCTIONS[:1] + REPRODUCTIONS[5:6])
+def test_invalid_config_writes_no_pretraining_cache(tmp_path, monkeypatch, override, message):
+    """run_experiment refuses before the run folder, the pre-training cache or an env exist."""
+    import csar_torchrl.experiments.experiment as experiment
+
+    built = []
+    real_make_env = experiment.make_env
+    monkeypatch.setattr(experiment, "make_env",
+                        lambda *a, **kw: built.append(a) or real_make_env(*a, **kw))
+    cfg = _compose("csar", "preset=smoke", override, f"runs_root={tmp_path}/runs",
+                   f"pretrain.cache_dir={tmp_path}/pre")
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        experiment.run_experiment(cfg)
+    assert built == [] and not (tmp_path / "pre").exists() and not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("override, message", REPRODUCTIONS[:1] + REPRODUCTIONS[5:6])
+def test_recipe_script_refuses_issue_reproductions_within_seconds(tmp_path, override, message):
+    """``python recipes/csar.py preset=smoke <override>``: exit 1 and the message, no cache."""
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "recipes" / "csar.py"), "preset=smoke", override,
+         f"runs_root={tmp_path / 'runs'}", f"pretrain.cache_dir={tmp_path / 'pre'}"],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path, env=child_env())
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert message in proc.stderr
+    assert time.monotonic() - t0 < 60  # the imports; a pre-training would take longer
+    assert not (tmp_path / "pre").exists()
+    assert not any((tmp_path / "runs").rglob("*.csv"))
