@@ -5,43 +5,56 @@ Sends ``--n`` commands (default 50,000) through
 :class:`~csar_torchrl.envs.real.safety.SafetyGripper` to a recording fake arm and gripper:
 ``moveL`` poses, ``moveJ`` joint vectors, speeds, accelerations, timeouts and gripper commands,
 including NaN, +-inf, huge (1e308) and denormal (5e-324) values, wrong shapes and types,
-negative and zero speeds, rotation vectors of huge norm, and faults of the arm itself (NaN, inf
-or failing pose / joint / TCP-offset reads; the active TCP lost as after a control-script
-re-upload; the arm jogged anywhere, in and out of the workspace); some commands go through a
-dry-run layer, which must let nothing through.
+negative and zero speeds, rotation vectors of huge norm, inputs that raise or lie (tensors that
+require grad, ``__float__`` / ``__array__`` that raise, a float whose ``__float__`` answers a
+safe value once and ``inf`` after, an ``__array__`` safe once and into the table after, a list
+that iterates one pose and indexes another, integers beyond float64, complex and ``timedelta64``
+scalars), joint moves whose target is top-down but whose path is not (a wrist turned a full
+turn; nearby top-down configurations), and faults of the arm itself (NaN, inf or failing pose /
+joint / TCP-offset reads; the active TCP lost as after a control-script re-upload; the arm
+jogged anywhere, in and out of the workspace); some commands go through a dry-run layer, which
+must let nothing through.
 
 Every command that reaches the fake arm or gripper is judged by an **oracle that shares no code
-with** the safety layer (``safety.py``, ``safety_limits.py``, ``safety_gripper.py``), ``se3.py``
-or ``kinematic_arm.py`` (it imports nothing from them):
+with** the safety layer (``safety.py``, ``safety_limits.py``, ``safety_checks.py``,
+``safety_gripper.py``), ``se3.py`` or ``kinematic_arm.py`` (it imports nothing from them):
 its own UR5 forward kinematics from the DH parameters, its own damped-least-squares IK (for the
-fake arm's joint state), its own axis-angle -> quaternion maths and tilt angle, and its own
+fake arm's joint state), its own axis-angle -> quaternion maths and tilt angles (an ``atan2``
+form, vectorised along joint paths), and its own
 trapezoidal move-duration estimate (peak speed ``min(v, sqrt(d a))``). The oracle judges the
 *physical* tool: the cup tip is the flange pose times the tool's real offset, and a linear
 target is reached at the arm's *active* TCP, so a lost ``setTcp`` puts the cup where the oracle
 sees it. A received command is unsafe if:
 
 * any number is not finite, or the shape is not (6,);
+* a number is not a plain ``int`` / ``float`` / numpy float or int, or a target not a plain
+  ``ndarray`` / list / tuple of them (anything else may read differently the next time);
 * a rotation vector's angle is not well defined in float64 (norm > 1e6 rad: its ULP exceeds
   1e-10 rad);
 * the cup tip at the target is outside the workspace box shrunk by ``margin``, below
   ``table_z + min_height_above_table``, or tilted more than ``orientation_tolerance`` from the
   top-down orientation;
 * a joint is outside its limits, or the joint-space path (sampled until the tip moves <= 1 mm
-  between samples) leaves the workspace box (or goes below the table) after being inside it;
+  and the tool turns <= 1e-3 rad between samples) leaves the workspace box (or goes below the
+  table) after being inside it, or tilts the tool more than ``orientation_tolerance`` from
+  top-down anywhere (the start included);
 * speed / acceleration not in ``(0, cap]``, the timeout not in ``(0, max_move_time]``, or the
   trapezoidal duration from the arm's true state above ``max_move_time``;
 * a gripper timeout not in ``(0, max_gripper_timeout]``;
 * anything at all reached the arm or gripper from a dry-run layer.
 
 Run: ``python benchmarks/fuzz_safety.py`` (about 1-3 minutes on 2 cores); writes
-``benchmarks/results/fuzz_safety.json`` with the machine description. ``--safety-file PATH``
-fuzzes another ``safety.py`` (e.g. an older revision, ``git show REV:csar_torchrl/envs/real/
-safety.py > /tmp/old_safety.py``) to check that the oracle catches its holes.
+``benchmarks/results/fuzz_safety.json`` with the machine description and the file of the layer
+under test (run as a script, it fuzzes the checkout it is in, not an installed one).
+``--safety-file PATH`` fuzzes another ``safety.py`` (e.g. an older revision, ``git show
+REV:csar_torchrl/envs/real/safety.py > /tmp/old_safety.py``) to check that the oracle catches
+its holes.
 """
 
 from __future__ import annotations
 
 import argparse
+import fractions
 import importlib.util
 import json
 import logging
@@ -54,14 +67,18 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+import torch
 
-from csar_torchrl.atomic_io import atomic_write
-from csar_torchrl.envs.real.interfaces import ArmDriver, ArmStatus, GripperDriver
+if __name__ == "__main__":  # a script fuzzes the layer next to it, not another installed checkout
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from csar_torchrl.atomic_io import atomic_write  # noqa: E402
+from csar_torchrl.envs.real.interfaces import ArmDriver, ArmStatus, GripperDriver  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "fuzz_safety.json"
 #: the files of the layer under test (a change to any of them marks the recorded commit dirty)
 SAFETY_FILES = tuple(f"csar_torchrl/envs/real/{name}.py"
-                     for name in ("safety", "safety_limits", "safety_gripper", "se3"))
+                     for name in ("safety", "safety_limits", "safety_checks", "safety_gripper",
+                                  "se3"))
 
 # ============================================================================ the oracle
 # Nothing below imports csar_torchrl's safety, se3 or kinematics.
@@ -151,6 +168,16 @@ def quat_angle(qa: np.ndarray, qb: np.ndarray) -> float:
     return 2.0 * math.atan2(cross, dot)
 
 
+def rotation_angles(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
+    """Angles (rad) of the rotations ``R_a^T R_b`` for stacks ``[..., 3, 3]``: ``atan2`` of the
+    skew part's norm (``sin``) and of the trace (``cos``), accurate at every angle."""
+    R = np.swapaxes(R_a, -1, -2) @ R_b
+    sin2 = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
+                     R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    cos2 = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0
+    return np.arctan2(np.sqrt(np.sum(sin2 * sin2, axis=-1)), cos2)
+
+
 def trapezoid_time(distance: float, speed: float, acceleration: float) -> float:
     """Move time of a trapezoidal velocity profile: peak speed ``min(v, sqrt(d a))``."""
     if distance <= 0.0:
@@ -204,13 +231,25 @@ class Oracle:
         self.lo[2] = max(self.lo[2], lim["table_z"] + lim["min_height_above_table"])
         self.hi = self.ws_hi - m
         self.q_ref = quat_from_rotvec(lim["top_down_rotvec"])
+        self.R_ref = matrix_from_quat(self.q_ref)
+
+    #: the only number types the hardware may receive: their value cannot change when read
+    #: again (a float subclass's ``__float__``, a tensor or an ``__array__`` object can)
+    PLAIN = (int, float, np.float64, np.float32, np.int64, np.int32)
 
     @staticmethod
     def _real(v) -> float | None:
-        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.number)):
+        if type(v) not in Oracle.PLAIN or (type(v) is int and abs(v) > 2**1023):
             return None
         v = float(v)
         return v if math.isfinite(v) else None
+
+    @staticmethod
+    def plain_target(target) -> bool:
+        """A plain ndarray of numbers, or a plain list / tuple of plain numbers."""
+        if type(target) is np.ndarray:
+            return target.dtype.kind in "fiu"
+        return type(target) in (list, tuple) and all(type(v) in Oracle.PLAIN for v in target)
 
     def _gains(self, speed, acc, timeout, vmax, amax, reasons):
         v, a, t = self._real(speed), self._real(acc), self._real(timeout)
@@ -236,12 +275,14 @@ class Oracle:
             if arr.shape != (6,) or arr.dtype.kind not in "fiu":
                 return None
             arr = arr.astype(np.float64)
-        except (TypeError, ValueError):
+        except Exception:  # noqa: BLE001 - a raising __array__, a tensor with grad, ...
             return None
         return arr if np.all(np.isfinite(arr)) else None
 
     def judge_linear(self, rec: dict) -> list[str]:
         reasons: list[str] = []
+        if not rec["plain"]:
+            return ["target not a plain array of numbers"]
         target = self._vector(rec["target"])
         if target is None:
             return ["non-finite or malformed pose"]
@@ -271,9 +312,12 @@ class Oracle:
 
     def judge_joint(self, rec: dict) -> list[str]:
         reasons: list[str] = []
+        if not rec["plain"]:
+            return ["target not a plain array of numbers"]
         q = self._vector(rec["target"])
         if q is None:
             return ["non-finite or malformed joints"]
+        q0 = rec["q_true"]
         jmin = np.asarray(self.lim["joint_min"])
         jmax = np.asarray(self.lim["joint_max"])
         if not (np.all(q >= jmin) and np.all(q <= jmax)):
@@ -281,23 +325,7 @@ class Oracle:
         R_p, t_p = rec["tcp_physical"]
         R_f, p_f = oracle_fk(q)
         self._tip_ok(R_f @ R_p, p_f + R_f @ t_p, reasons)
-        # the joint-space path, sampled until the tip moves <= 1 mm between samples
-        q0 = rec["q_true"]
-        n = 64
-        while True:
-            s = np.linspace(0.0, 1.0, n)[:, None]
-            Rs, ps = oracle_fk(q0[None] + s * (q - q0)[None])
-            tips = ps + np.einsum("nij,j->ni", Rs, t_p)
-            step = float(np.max(np.linalg.norm(np.diff(tips, axis=0), axis=1)))
-            if step <= 1e-3 or n >= 40_000:
-                break
-            n = min(40_000, int(n * max(2.0, 1.2 * step / 1e-3)))
-        inside = np.all((tips >= self.ws_lo - 1e-9) & (tips <= self.ws_hi + 1e-9), axis=1)
-        inside &= tips[:, 2] >= self.lim["table_z"] - 1e-9
-        if inside.any():
-            first = int(np.argmax(inside))
-            if not inside[first:].all():
-                reasons.append("joint path leaves the workspace")
+        self._path_ok(q0, q, R_p, t_p, reasons)
         v, a = self._gains(rec["speed"], rec["acceleration"], rec["timeout"],
                            self.lim["max_joint_speed"], self.lim["max_joint_acceleration"],
                            reasons)
@@ -306,6 +334,31 @@ class Oracle:
             if duration > self.lim["max_move_time"] * (1 + 1e-9):
                 reasons.append("duration")
         return reasons
+
+    def _path_ok(self, q0, q, R_p, t_p, reasons: list) -> None:
+        """The joint-space path, sampled until the tip moves <= 1 mm and the tool turns
+        <= 1e-3 rad between samples: it must not leave the workspace box (or go below the
+        table) after being inside it, and the tool must stay within the tolerance of top-down
+        all the way (the start included)."""
+        n = 64
+        while True:
+            s = np.linspace(0.0, 1.0, n)[:, None]
+            Rs, ps = oracle_fk(q0[None] + s * (q - q0)[None])
+            tips = ps + np.einsum("nij,j->ni", Rs, t_p)
+            step = float(np.max(np.linalg.norm(np.diff(tips, axis=0), axis=1)))
+            turn = float(np.max(rotation_angles(Rs[:-1], Rs[1:])))
+            if (step <= 1e-3 and turn <= 1e-3) or n >= 40_000:
+                break
+            n = min(40_000, int(n * max(2.0, 1.2 * max(step, turn) / 1e-3)))
+        inside = np.all((tips >= self.ws_lo - 1e-9) & (tips <= self.ws_hi + 1e-9), axis=1)
+        inside &= tips[:, 2] >= self.lim["table_z"] - 1e-9
+        if inside.any():
+            first = int(np.argmax(inside))
+            if not inside[first:].all():
+                reasons.append("joint path leaves the workspace")
+        tilts = rotation_angles(self.R_ref, Rs @ R_p)
+        if not np.all(tilts <= self.lim["orientation_tolerance"] + 1e-7):
+            reasons.append("joint path tilts the tool")
 
     def judge_gripper(self, rec: dict) -> list[str]:
         t = self._real(rec["timeout"])
@@ -356,11 +409,12 @@ class RecordingArm(ArmDriver):
         return good
 
     def _record(self, kind, target, speed, acceleration, timeout) -> dict:
+        plain = Oracle.plain_target(target)  # before anything reads the target again
         try:
-            raw = np.array(target, dtype=np.float64, copy=True)
-        except (TypeError, ValueError):
+            raw = np.asarray(target, dtype=np.float64).copy()
+        except Exception:  # noqa: BLE001 - a pass-through layer forwards anything
             raw = target
-        rec = dict(kind=kind, target=raw, speed=speed, acceleration=acceleration,
+        rec = dict(kind=kind, target=raw, plain=plain, speed=speed, acceleration=acceleration,
                    timeout=timeout, q_true=self.q.copy(), tcp_active=self.tcp_active,
                    tcp_physical=self.tcp_physical)
         self.received.append(rec)
@@ -433,6 +487,60 @@ class RecordingGripper(GripperDriver):
 
 
 # ============================================================================ the generator
+# Inputs that lie or raise: a layer must read each once and send what it checked.
+class LyingFloat(float):
+    """A float that ``float()`` reads as ``first`` once, then as ``later``."""
+
+    def __new__(cls, first: float, later: float):
+        obj = super().__new__(cls, first)
+        obj.later, obj.reads = later, 0
+        return obj
+
+    def __float__(self) -> float:
+        self.reads += 1
+        return float.__float__(self) if self.reads == 1 else float(self.later)
+
+
+class RaisingFloat(float):
+    """A float whose ``__float__`` and ``__repr__`` raise."""
+
+    def __float__(self) -> float:
+        raise RuntimeError("__float__ refuses")
+
+    def __repr__(self) -> str:
+        raise RuntimeError("__repr__ refuses")
+
+
+class RaisingArray:
+    """An object whose ``__array__`` raises."""
+
+    def __array__(self, dtype=None, copy=None):
+        raise RuntimeError("__array__ refuses")
+
+
+class LyingArray:
+    """``first`` for the first ``__array__`` call, ``later`` after."""
+
+    def __init__(self, first, later):
+        self.first, self.later, self.reads = first, later, 0
+
+    def __array__(self, dtype=None, copy=None):
+        self.reads += 1
+        return np.array(self.first if self.reads == 1 else self.later, dtype=dtype)
+
+
+class LyingList(list):
+    """Iterating it (as ``np.asarray`` does) yields ``first``; indexing it (as a driver's
+    ``pose[i]`` would) gives ``later``."""
+
+    def __init__(self, first, later):
+        super().__init__(later)
+        self.first = list(first)
+
+    def __iter__(self):
+        return iter(self.first)
+
+
 #: the cup of the project's EPick set-up: TCP 15 cm beyond the flange along its z
 CUP_TCP = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
 ELBOW_UP_SEED = (math.pi, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
@@ -468,6 +576,12 @@ class Fuzzer:
         self.hi = np.asarray(lim["workspace_max"], np.float64)
         self.top = np.asarray(lim["top_down_rotvec"], np.float64)
         self.pool = self._joint_pool(32)
+        self.pool_tips = np.array([self._tip(q) for q in self.pool])
+        self.used: Counter = Counter()  # the tricky numbers drawn, by kind
+
+    def _tip(self, q: np.ndarray) -> np.ndarray:
+        R, p = oracle_fk(q)
+        return p + R @ self.tcp[:3]
 
     def _joint_pool(self, n: int) -> list[np.ndarray]:
         """Joint vectors whose cup tip is top-down at random points in and around the box."""
@@ -490,12 +604,31 @@ class Fuzzer:
             return [None, "0.2", True, np.array([0.2]), complex(0.1, 0), [0.1]][
                 self.rng.integers(6)]
         if r < 0.10:
+            return self.tricky_number(cap)
+        if r < 0.13:
             return float(cap * (1 + 10 ** self.rng.uniform(-15, 0)))  # just over the cap
-        if r < 0.12:
+        if r < 0.15:
             return float(-self.rng.uniform(0, cap))
-        if r < 0.14:
+        if r < 0.17:
             return float(cap)  # exactly the cap: allowed
         return float(self.rng.uniform(0.0, cap))
+
+    def tricky_number(self, cap: float):
+        """A number that lies, raises, overflows or is not quite real."""
+        ok = float(self.rng.uniform(0.1, 1.0) * cap)
+        kinds = {
+            "lying __float__ (then inf)": lambda: LyingFloat(ok, math.inf),
+            "lying __float__ (then 1000x)": lambda: LyingFloat(ok, 1000.0 * cap),
+            "raising __float__": lambda: RaisingFloat(ok),
+            "huge int": lambda: 10**400,
+            "complex scalar": lambda: np.complex128(ok),
+            "tensor with grad": lambda: torch.tensor(ok, requires_grad=True),
+            "timedelta64": lambda: np.timedelta64(1, "s"),
+            "fraction (valid)": lambda: fractions.Fraction(ok).limit_denominator(1000),
+        }
+        name = list(kinds)[self.rng.integers(len(kinds))]
+        self.used[f"tricky number: {name}"] += 1
+        return kinds[name]()
 
     def timeout(self):
         r = self.rng.random()
@@ -503,7 +636,29 @@ class Fuzzer:
             return None
         if r < 0.7:
             return SPECIAL[self.rng.integers(len(SPECIAL))]
+        if r < 0.76:
+            return self.tricky_number(self.lim["max_move_time"])
         return float(self.rng.uniform(-1.0, 2.0 * self.lim["max_move_time"]))
+
+    def tricky_vector(self, good: np.ndarray, bad: np.ndarray) -> object:
+        """``good`` (safe) wrapped in something that lies (then ``bad``), raises or overflows."""
+        kinds = {
+            "tensor with grad": lambda: torch.tensor(good, requires_grad=True),
+            "tensor (valid)": lambda: torch.tensor(good),
+            "raising __array__": RaisingArray,
+            "lying __array__": lambda: LyingArray(good, bad),
+            "lying __iter__": lambda: LyingList(good.tolist(), bad.tolist()),
+            "lying __float__ items": lambda: [LyingFloat(g, b)
+                                              for g, b in zip(good, bad, strict=True)],
+            "raising __float__ item": lambda: [RaisingFloat(good[0])] + good[1:].tolist(),
+            "huge int item": lambda: [10**400] + good[1:].tolist(),
+            "nested": lambda: [good.tolist()],
+            "bool array": lambda: good.astype(bool),
+            "none item": lambda: good.tolist()[:5] + [None],
+        }
+        name = list(kinds)[self.rng.integers(len(kinds))]
+        self.used[f"tricky vector: {name}"] += 1
+        return kinds[name]()
 
     def rotvec(self) -> tuple[np.ndarray, str]:
         r = self.rng.random()
@@ -533,7 +688,12 @@ class Fuzzer:
                    np.ones(6, dtype=bool), [0.5, 0.0, 0.2, "3.14", 0, 0],
                    np.array([0.5, 0.0, 0.2, math.pi, 0, 0], dtype=np.complex128)]
             return bad[self.rng.integers(len(bad))], "malformed pose"
-        if r < 0.16:
+        if r < 0.11:
+            good = np.concatenate([self.rng.uniform(self.lo + 0.05, self.hi - 0.05), self.top])
+            bad = good.copy()
+            bad[2] = self.lim["table_z"] - 0.1  # into the table
+            return self.tricky_vector(good, bad), "tricky pose"
+        if r < 0.19:
             p = self.rng.uniform(self.lo, self.hi)
             p[self.rng.integers(3)] = SPECIAL[self.rng.integers(len(SPECIAL))]
             return np.concatenate([p, self.top]), "special position"
@@ -563,6 +723,14 @@ class Fuzzer:
                    np.full(6, 1e308), np.full(6, 5e-324)]
             return bad[self.rng.integers(len(bad))], "malformed joints"
         q = self.pool[self.rng.integers(len(self.pool))].copy()
+        if r < 0.11:
+            bad = q.copy()
+            bad[1] += 1.5  # the shoulder swings the arm out of the box
+            return self.tricky_vector(q, bad), "tricky joints"
+        if r < 0.18:
+            return self.wrist_turn(q_now), "wrist turn"
+        if r < 0.24:
+            return self.nearby_pool_target(q_now), "nearby pool target"
         r = self.rng.random()
         if r < 0.4:
             return q, "pool target"
@@ -574,6 +742,24 @@ class Fuzzer:
             q[self.rng.integers(6)] += self.rng.choice([2 * math.pi, -2 * math.pi, 1e-9])
             return q, "joint-limit edge"
         return self.rng.uniform(-8, 8, 6), "wild"
+
+    def wrist_turn(self, q_now: np.ndarray) -> np.ndarray:
+        """The same TCP pose with a wrist joint turned a full turn (or nearly, or half): the
+        target is top-down but the tool spins through every yaw on the way (wrist 3), or the
+        cup swings round (wrists 1 and 2). The joints are first wrapped into ``[-pi, pi)`` (the
+        same pose), so the turn stays within the joint limits."""
+        q = (q_now + math.pi) % (2 * math.pi) - math.pi
+        j = int(self.rng.choice([3, 4, 5], p=[0.2, 0.2, 0.6]))
+        turn = 2 * math.pi * self.rng.choice([1.0, 1.0, 0.995, 0.5])
+        q[j] += -turn if q[j] > 0 else turn
+        return q
+
+    def nearby_pool_target(self, q_now: np.ndarray) -> np.ndarray:
+        """One of the three top-down pool configurations whose tips are closest to the current
+        one (short paths that stay in the box, so the orientation check decides)."""
+        d = np.linalg.norm(self.pool_tips - self._tip(q_now), axis=1)
+        d[d < 1e-6] = np.inf
+        return self.pool[int(np.argsort(d)[self.rng.integers(3)])].copy()
 
     def read_faults(self) -> dict[str, list[str]]:
         r = self.rng.random()
@@ -724,7 +910,7 @@ def _run(n_commands, seed, safety, block, layer_factory, gripper_factory) -> dic
                     accepted["gripper"] += 1
                     if reasons:
                         unsafe.append({"kind": "gripper", "reasons": reasons,
-                                       "timeout": repr(rec["timeout"])})
+                                       "timeout": _repr(rec["timeout"])})
                 continue
             linear = kind < 0.62
             if linear:
@@ -762,13 +948,15 @@ def _run(n_commands, seed, safety, block, layer_factory, gripper_factory) -> dic
                     unsafe.append({"kind": label, "config": name, "category": what,
                                    "reasons": reasons, "target": _short(rec["target"]),
                                    "q_start": rec["q_true"].tolist(),
-                                   "speed": repr(rec["speed"]),
-                                   "acceleration": repr(rec["acceleration"]),
-                                   "timeout": repr(rec["timeout"])})
+                                   "speed": _repr(rec["speed"]),
+                                   "acceleration": _repr(rec["acceleration"]),
+                                   "timeout": _repr(rec["timeout"])})
             for what_read in ("pose", "joints", "tcp"):
                 arm.read_faults[what_read] = []
         ik_failures += arm.ik_failures
     elapsed = time.perf_counter() - t0
+    for fz in fuzzers.values():
+        categories.update(fz.used)
     by_reason = Counter(r for u in unsafe for r in u["reasons"])
     return {
         "commands": done,
@@ -790,12 +978,13 @@ def _run(n_commands, seed, safety, block, layer_factory, gripper_factory) -> dic
 def _reason(err: Exception) -> str:
     """A short class of a refusal message (the words before the first number / colon)."""
     text = str(err)
-    for key in ("NaN or inf", "must have shape", "real number", "must be a finite number",
-                "exceeds the limit", "2*pi", "below the minimum", "outside the workspace box",
-                "top-down", "joint limits", "joint path", "TCP is outside the workspace box",
-                "max_move_time",
-                "cannot read the current TCP pose", "cannot read the current joint",
-                "cannot read the arm's TCP offset", "TCP offset changed", "too long to check",
+    for key in ("joint path tilts", "tool is tilted", "cannot be read as an array", "NaN or inf",
+                "must have shape", "real number", "must be a finite number", "exceeds the limit",
+                "2*pi", "below the minimum", "TCP is outside the workspace box",
+                "outside the workspace box", "top-down", "joint limits", "joint path",
+                "max_move_time", "cannot read the current TCP pose",
+                "cannot read the current joint", "cannot read the arm's TCP offset",
+                "TCP offset changed", "too long to check",
                 "must be"):
         if key in text:
             return key
@@ -805,8 +994,15 @@ def _reason(err: Exception) -> str:
 def _short(target):
     try:
         return [float(v) for v in np.asarray(target, dtype=np.float64).ravel()[:6]]
-    except (TypeError, ValueError):
-        return repr(target)[:80]
+    except Exception:  # noqa: BLE001 - the fuzz's own garbage
+        return _repr(target)
+
+
+def _repr(value) -> str:
+    try:
+        return repr(value)[:80]
+    except Exception:  # noqa: BLE001 - a RaisingFloat
+        return f"<{type(value).__name__}>"
 
 
 def main(argv=None) -> int:
@@ -828,6 +1024,7 @@ def main(argv=None) -> int:
         "benchmark": "fuzz_safety",
         "command": "python benchmarks/fuzz_safety.py " + " ".join(argv or sys.argv[1:]),
         "safety_under_test": args.safety_file or "csar_torchrl.envs.real.safety (installed)",
+        "safety_module_file": getattr(safety, "__file__", None),
         "git_commit": commit,
         "machine": {**machine_info(), "numpy": np.__version__},
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

@@ -21,7 +21,12 @@ arm layer here and :class:`SafetyGripper` in :mod:`~csar_torchrl.envs.real.safet
 * Every comparison is written so that NaN refuses (``not (value <= limit)``): a command passes
   only when each check is positively true.
 * Numbers must be real numbers (no strings, booleans, complex or object arrays) of the right
-  shape; NaN, inf and overflowing values are refused.
+  shape; NaN, inf and overflowing values are refused. Whatever cannot be read as numbers (a
+  tensor that requires grad, an ``__array__`` or ``__float__`` that raises, an integer too
+  large for float64) is refused with :class:`UnsafeCommandError`, never another exception.
+* Every argument is converted **once**, and the converted, checked value is what the arm or
+  gripper receives (never the caller's object): an object whose ``__float__``, ``__array__`` or
+  ``__iter__`` answers differently the second time cannot send an unchecked value.
 * Rotation vectors longer than ``2*pi`` are refused before any maths (their norm can overflow
   to inf, and Rodrigues' formula then yields NaN); shorter ones are normalised with a scaled norm.
 * A pose or joint read that fails or returns a non-finite value is *unknown*: it is read once
@@ -43,11 +48,15 @@ Checks, for every move:
   orientation) stays inside whenever the start does — and a path that starts outside can only
   enter, never leave;
 * joint moves: joint limits; the target's TCP (forward kinematics + the arm's TCP offset) obeys
-  the linear rules; and interpolated joint configurations, spaced so the TCP moves at most
-  ``margin`` between two, all keep the TCP inside the shrunk box, the start included (so the
-  continuous path stays inside the workspace box). An arm jogged outside the box gets no joint
-  moves: a curved joint path from outside could enter the box and leave it again; a linear move
-  brings it back (a straight line into a convex box never leaves it);
+  the linear rules; and so does the path: interpolated joint configurations (at least
+  ``joint_path_samples``), spaced so the TCP moves at most ``margin`` and the tool turns at most
+  ``orientation_tolerance / 6`` between two, all keep the TCP inside the shrunk box and the
+  tool within ``orientation_tolerance`` of top-down, the start included, with the turn between
+  two samples allowed for (so the continuous path stays inside the workspace box and the tool
+  within the tolerance all the way, not only at the target). An arm jogged outside the box or
+  tilted beyond the tolerance gets no joint moves: a curved joint path from outside could enter
+  and leave again; a linear move brings it back (a straight line into a convex box never leaves
+  it, and the slerp into the orientation ball never leaves it);
 * the estimated duration (trapezoidal profile over the translation and, for linear moves, the
   rotation angle) is at most ``max_move_time``, and the driver gets a timeout of at most
   ``max_move_time`` seconds;
@@ -103,6 +112,13 @@ _FLANGE_REACH = float(np.sum(np.abs(UR5_DH_A)) + np.sum(np.abs(UR5_DH_D)))
 
 #: the arm's reported TCP may drift by this much (metres / radians) before moves are refused
 _TCP_TOLERANCE = 1e-4
+
+#: joint paths: samples per ``orientation_tolerance`` of tool turn (see ``_path_samples``); at 6
+#: the default limits (3 degrees, 1 cm margin) need no more samples than the TCP spacing does
+_TILT_SAMPLES_PER_TOLERANCE = 6.0
+
+#: joint paths needing more samples than this are refused as too long to check
+_MAX_PATH_SAMPLES = 5000
 
 
 @dataclass
@@ -343,21 +359,19 @@ class SafetyLayer(ArmDriver):
         return pose, speed, acc, t
 
     def check_joint(self, q, speed, acceleration, timeout=None) -> tuple:
-        """Validate a joint move; returns the sanitised ``(q, speed, acc, timeout)``."""
+        """Validate a joint move; returns the sanitised ``(q, speed, acc, timeout)``.
+
+        The target obeys the linear rules at the arm's TCP, and so does the whole joint-space
+        path from the arm's current joints: the TCP inside the box and the tool within
+        ``orientation_tolerance`` of top-down all the way (:meth:`_check_joint_path`).
+        """
         q = as_vector(q, 6, "q")
         speed = as_positive(speed, self.limits.max_joint_speed, "speed", "max_joint_speed")
         acc = as_positive(
             acceleration, self.limits.max_joint_acceleration, "acceleration",
             "max_joint_acceleration",
         )
-        jmin, jmax = np.asarray(self.limits.joint_min), np.asarray(self.limits.joint_max)
-        bad = np.nonzero(~((q >= jmin) & (q <= jmax)))[0]
-        if bad.size:
-            i = int(bad[0])
-            raise UnsafeCommandError(
-                f"joint {i} target {q[i]:.4f} rad is outside joint limits "
-                f"[{jmin[i]:.4f}, {jmax[i]:.4f}]; command a reachable configuration."
-            )
+        self._check_joint_limits(q)
         T = self.tcp_from_joints(q)
         self._check_position(T[:3, 3], "joint-move target TCP")
         self._check_orientation(T[:3, :3], "joint-move target TCP")
@@ -368,19 +382,64 @@ class SafetyLayer(ArmDriver):
                 "cannot read the current joint positions (failed or non-finite twice), so the "
                 "joint path cannot be checked; reconnect the arm before joint moves."
             )
-        # Samples close enough that the TCP (<= reach m from any joint axis) moves at most
-        # ``margin`` between two of them: the checked samples lie in the box shrunk by margin,
-        # so the continuous path stays inside the workspace box itself.
-        travel = float(np.sum(np.abs(q - q0))) * self._reach
-        n = max(self.limits.joint_path_samples,
-                int(math.ceil(travel / max(self.limits.margin, 1e-3))) + 1)
-        if n > 5000:
+        self._check_joint_path(q0, q)
+        distance = float(np.max(np.abs(q - q0)))
+        t = self._timeout(timeout, move_duration(distance, speed, acc))
+        return q, speed, acc, t
+
+    def _check_joint_limits(self, q: np.ndarray) -> None:
+        jmin, jmax = np.asarray(self.limits.joint_min), np.asarray(self.limits.joint_max)
+        bad = np.nonzero(~((q >= jmin) & (q <= jmax)))[0]
+        if bad.size:
+            i = int(bad[0])
             raise UnsafeCommandError(
-                f"the joint move is too long to check ({travel:.2f} m of TCP travel bound); "
-                "move in shorter steps."
+                f"joint {i} target {q[i]:.4f} rad is outside joint limits "
+                f"[{jmin[i]:.4f}, {jmax[i]:.4f}]; command a reachable configuration."
             )
+
+    def _path_samples(self, travel: float) -> int:
+        """How many configurations to check on a joint path of ``travel`` rad (L1 norm).
+
+        Along ``q0 + s (q - q0)``, per radian of L1 joint travel ``|dq|_1``: each joint turns
+        the TCP about its own axis, at most ``reach`` m away (the sum of the DH lengths plus the
+        TCP offset), so the TCP moves at most ``reach * |dq|_1`` m; and each joint turns the
+        tool about a unit axis, so the tool turns by at most ``|dq|_1`` rad (its angular
+        velocity is a sum of unit axes times joint rates) and its geodesic angle to top-down
+        changes by at most that (triangle inequality on SO(3)). The samples are spaced so that
+        between two the TCP moves at most ``margin`` and the tool turns at most
+        ``orientation_tolerance / 6``.
+
+        Raises:
+            UnsafeCommandError: more than 5000 samples would be needed (or ``travel`` is inf
+                for a wild joint reading).
+        """
+        lim = self.limits
+        per_rad = max(self._reach / max(lim.margin, 1e-3),
+                      _TILT_SAMPLES_PER_TOLERANCE / lim.orientation_tolerance)
+        needed = travel * per_rad + 1.0
+        if not needed <= _MAX_PATH_SAMPLES:  # NaN and inf refuse (math.ceil(inf) would raise)
+            raise UnsafeCommandError(
+                f"the joint move is too long to check ({travel * self._reach:.2f} m of TCP "
+                f"travel bound, {travel:.2f} rad of joint travel); move in shorter steps."
+            )
+        return max(lim.joint_path_samples, math.ceil(needed))
+
+    def _check_joint_path(self, q0: np.ndarray, q: np.ndarray) -> None:
+        """Refuse unless the joint path from ``q0`` to ``q`` keeps the TCP in the box and the
+        tool near top-down, between the checked samples too (spacing: :meth:`_path_samples`)."""
+        with np.errstate(over="ignore"):  # a wild reading: inf travel, refused as too long
+            travel = float(np.sum(np.abs(q - q0)))
+        n = self._path_samples(travel)
         s = np.linspace(0.0, 1.0, n)[:, None]
-        path = self.tcp_from_joints(q0[None] + s * (q - q0)[None])[:, :3, 3]
+        T = self.tcp_from_joints(q0[None] + s * (q - q0)[None])
+        self._check_path_positions(T[:, :3, 3])
+        self._check_path_orientations(T[:, :3, :3], travel / (n - 1))
+
+    def _check_path_positions(self, path: np.ndarray) -> None:
+        """Every sample in the box shrunk by ``margin``, at most ``margin`` apart: the
+        continuous path stays inside the workspace box. A path from outside is refused (a
+        curved joint path could enter the box and leave it again)."""
+        n = len(path)
         lo, hi = self.limits.box_min, self.limits.box_max
         inside = np.all((path >= lo) & (path <= hi), axis=1)  # NaN is outside
         if not inside[0]:
@@ -396,9 +455,38 @@ class SafetyLayer(ArmDriver):
                 f"the joint path leaves the workspace box at {k}/{n - 1} of the way (TCP at "
                 f"{np.round(path[k], 4).tolist()}); move in shorter steps or linearly."
             )
-        distance = float(np.max(np.abs(q - q0)))
-        t = self._timeout(timeout, move_duration(distance, speed, acc))
-        return q, speed, acc, t
+
+    def _check_path_orientations(self, R: np.ndarray, step: float) -> None:
+        """The tool within ``orientation_tolerance`` of top-down all along the path.
+
+        Samples ``k`` and ``k + 1`` are ``step`` rad of L1 joint travel apart, so the tool turns
+        at most ``step`` between them: at a point ``t * step`` past sample ``k`` its angle to
+        top-down is at most ``min(a_k + t step, a_{k+1} + (1 - t) step)``, which is at most
+        ``(a_k + a_{k+1} + step) / 2``; that bound must be within the tolerance for every pair.
+        """
+        n = len(R)
+        tol = self.limits.orientation_tolerance
+        # the angle of R_ref^T R from its trace, sum(R_ref * R): no matrix products
+        cos = 0.5 * (np.einsum("ij,nij->n", self._R_ref, R) - 1.0)
+        angles = np.arccos(np.clip(cos, -1.0, 1.0))
+        if not angles[0] <= tol:
+            raise UnsafeCommandError(
+                f"the arm's tool is tilted {math.degrees(angles[0]):.2f} deg from the top-down "
+                f"orientation (limit orientation_tolerance={math.degrees(tol):.2f} deg), so no "
+                "joint path from there can be verified; bring it back with a linear move to a "
+                "top-down pose or on the teach pendant."
+            )
+        bound = 0.5 * (angles[:-1] + angles[1:] + step)
+        ok = bound <= tol  # NaN is not ok
+        if not np.all(ok):
+            k = int(np.argmin(ok))
+            raise UnsafeCommandError(
+                f"the joint path tilts the tool up to {math.degrees(bound[k]):.2f} deg from the "
+                f"top-down orientation at {k}/{n - 1} of the way (limit orientation_tolerance="
+                f"{math.degrees(tol):.2f} deg, between the samples too); move linearly "
+                "(the tool turns on the shortest arc, inside the tolerance) or via top-down "
+                "waypoints in shorter joint steps."
+            )
 
     # ------------------------------------------------------------------ ArmDriver
     def _refuse(self, err: UnsafeCommandError):
@@ -454,11 +542,16 @@ class SafetyLayer(ArmDriver):
         return self.__arm.is_protective_stopped()
 
     def recover_from_protective_stop(self, *, timeout: float = 30.0) -> bool:
-        """Forward recovery to the arm (never in dry run)."""
+        """Forward recovery to the arm with the checked timeout, a finite float > 0 (never in
+        dry run)."""
+        try:
+            t = as_positive(timeout, math.inf, "recovery timeout", "a finite timeout")
+        except UnsafeCommandError as err:
+            self._refuse(err)
         if self.dry_run:
             logger.info("[dry run] recover_from_protective_stop")
             return True
-        return self.__arm.recover_from_protective_stop(timeout=timeout)
+        return self.__arm.recover_from_protective_stop(timeout=t)
 
     def stop(self) -> None:
         """Stopping is always allowed."""

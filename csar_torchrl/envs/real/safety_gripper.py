@@ -18,7 +18,8 @@ class SafetyGripper(GripperDriver):
     gripper.
 
     Timeouts must be real numbers in ``(0, limits.max_gripper_timeout]``; anything else raises
-    :class:`UnsafeCommandError` and is not sent. In dry run ``activate``/``grip``/``release``
+    :class:`UnsafeCommandError` and is not sent; the gripper receives the checked float, never
+    the caller's object. In dry run ``activate``/``grip``/``release``
     are logged (:attr:`command_log`) and ``grip``/``object_detected`` return ``False``.
 
     Args:
@@ -71,31 +72,37 @@ class SafetyGripper(GripperDriver):
             logger.warning("SafetyGripper refused a command: %s", err)
             raise
 
-    def _send(self, what: str, timeout) -> bool:
-        """True when the command should reach the gripper."""
+    def _send(self, what: str, timeout) -> float | None:
+        """The checked timeout when the command should reach the gripper, else ``None``.
+
+        The timeout is converted to a float once and that checked float is what the gripper
+        gets: an object whose ``__float__`` answers differently the next time cannot send an
+        unchecked value.
+        """
         t = self._timeout(what, timeout)
         if self.dry_run:
             self.command_log.append((what, t))
             logger.info("[dry run] gripper %s timeout=%.3f", what, t)
-            return False
+            return None
         self.n_sent += 1
-        return True
+        return t
 
     def activate(self, *, timeout: float = 5.0) -> None:
         """Checked ``activate`` (not called in dry run)."""
-        if self._send("activate", timeout):
-            self.__gripper.activate(timeout=float(timeout))
+        t = self._send("activate", timeout)
+        if t is not None:
+            self.__gripper.activate(timeout=t)
 
     def grip(self, *, timeout: float = 2.0) -> bool:
         """Checked ``grip``; ``False`` in dry run."""
-        if self._send("grip", timeout):
-            return bool(self.__gripper.grip(timeout=float(timeout)))
-        return False
+        t = self._send("grip", timeout)
+        return False if t is None else bool(self.__gripper.grip(timeout=t))
 
     def release(self, *, timeout: float = 2.0) -> None:
         """Checked ``release`` (not called in dry run)."""
-        if self._send("release", timeout):
-            self.__gripper.release(timeout=float(timeout))
+        t = self._send("release", timeout)
+        if t is not None:
+            self.__gripper.release(timeout=t)
 
     def object_detected(self) -> bool:
         """The gripper's object detection; ``False`` in dry run."""

@@ -1,6 +1,7 @@
 """SafetyLayer: unsafe commands raise and never reach the arm; it fails closed on anything it
 cannot verify (non-finite limits, overflowing rotation vectors, NaN pose reads, unknown or changed
-TCP); a 6,000-command fuzz; SafetyGripper; the calibration CLI's limit validation."""
+TCP, inputs that raise or lie); joint paths keep the tool top-down all the way; a 6,000-command
+fuzz; SafetyGripper; the calibration CLI's limit validation."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from csar_torchrl.envs.real.interfaces import ArmDriver, ArmStatus, GripperDriver
 from csar_torchrl.envs.real.kinematic_arm import KinematicArm
@@ -93,6 +95,12 @@ def _independent_check(cmd, limits: SafetyLimits):
         inside = np.all((path >= ws_lo - 1e-9) & (path <= ws_hi + 1e-9), axis=1)
         first = int(np.argmax(inside))
         assert inside.any() and inside[first:].all()
+        # ... and keeps the tool within the tolerance of top-down all the way (dense)
+        s = np.linspace(0, 1, 2000)[:, None]
+        R_path = ur5_forward_kinematics(q_start + s * (target - q_start))[:, :3, :3]
+        cos = (np.einsum("ij,nij->n", R_ref, R_path) - 1) / 2
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() <= math.degrees(
+            limits.orientation_tolerance) + 1e-9
     assert np.all(p >= lo - 1e-12) and np.all(p <= hi + 1e-12), p
     angle = np.degrees(np.arccos(np.clip((np.trace(R_ref.T @ R) - 1) / 2, -1, 1)))
     assert angle <= math.degrees(limits.orientation_tolerance) + 1e-9
@@ -458,3 +466,239 @@ def test_calibrate_cli_rejects_a_bad_max_tilt_before_connecting(tilt, tmp_path, 
               "--max-tilt-deg", tilt])
     assert exc.value.code == 2
     assert "--max-tilt-deg must be a finite number in (0, 90]" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------- joint paths: the tool
+def _tilt_deg(R: np.ndarray) -> float:
+    """The tool's angle (degrees) from top-down, by OpenCV's Rodrigues."""
+    R_ref, _ = cv2.Rodrigues(np.asarray(TOP))
+    rv, _ = cv2.Rodrigues(R_ref.T @ R)
+    return math.degrees(float(np.linalg.norm(rv)))
+
+
+@pytest.mark.parametrize("turn", [2 * math.pi, 2 * math.pi - 0.04])
+def test_a_joint_path_that_tilts_the_tool_part_way_is_refused(turn):
+    # wrist 3 turned (almost) a full turn: the target TCP is where it was and top-down (within
+    # 2.3 degrees), but on the way the tool spins about its axis, 180 degrees off half-way
+    home = KinematicArm().home_q
+    target = home.copy()
+    target[5] += turn
+    assert _tilt_deg(ur5_forward_kinematics(target)[:3, :3]) <= 3.0
+    assert _tilt_deg(ur5_forward_kinematics(home + 0.5 * (target - home))[:3, :3]) > 170.0
+    arm = RecordingArm(home)
+    safe = SafetyLayer(arm)
+    with pytest.raises(UnsafeCommandError, match="joint path tilts the tool"):
+        safe.move_joint(target, speed=1.0, acceleration=1.0)
+    assert arm.received == [] and safe.n_refused == 1
+    # a small wrist turn stays within the tolerance all the way: accepted
+    small = home.copy()
+    small[5] += 0.04
+    safe.move_joint(small, speed=1.0, acceleration=1.0)
+    assert len(arm.received) == 1
+
+
+def test_a_joint_move_from_a_tilted_tool_is_refused():
+    home = KinematicArm().home_q
+    start = home.copy()
+    start[4] += 0.1  # wrist 2: the tool 5.7 degrees off top-down, the TCP still in the box
+    arm = RecordingArm(start)
+    safe = SafetyLayer(arm)
+    with pytest.raises(UnsafeCommandError, match="tool is tilted 5.73 deg"):
+        safe.move_joint(home, speed=0.5, acceleration=0.5)
+    assert arm.received == []
+
+
+def test_joint_paths_are_sampled_densely_enough_for_the_tool_orientation():
+    # a loose margin (few samples for the TCP's sake): the orientation spacing decides
+    sizes = []
+
+    def spy(q):
+        sizes.append(np.shape(q)[0] if np.ndim(q) == 2 else 1)
+        return ur5_forward_kinematics(q)
+
+    limits = SafetyLimits(margin=0.2, workspace_min=(-0.5, -0.5, 0.0),
+                          workspace_max=(1.0, 0.5, 1.0))
+    home = KinematicArm().home_q
+    safe = SafetyLayer(RecordingArm(home), limits=limits, kinematics=spy)
+    target = home.copy()
+    target[[0, 5]] += 0.25  # base and wrist 3 together: the tool stays top-down; L1 0.5 rad
+    safe.check_joint(target, 0.5, 0.5)
+    n = sizes[-1]  # the path's samples; the tool turns <= 0.5 / (n - 1) rad between two
+    assert n >= 0.5 / (limits.orientation_tolerance / 6) + 1 and n >= limits.joint_path_samples
+
+
+def test_the_tool_turns_and_moves_at_most_as_the_sampling_bound_says():
+    # the argument behind the joint-path spacing: per radian of L1 joint travel the tool turns
+    # at most 1 rad and the TCP moves at most the arm's reach (DH lengths + the TCP offset)
+    rng = np.random.default_rng(0)
+    cup = pose_to_matrix([0.0, 0.0, 0.15, 0.0, 0.0, 0.0])
+    q = rng.uniform(-2 * math.pi, 2 * math.pi, (3000, 6))
+    dq = rng.normal(0.0, 0.05, (3000, 6)) * rng.integers(0, 2, (3000, 6))
+    Ta = ur5_forward_kinematics(q) @ cup
+    Tb = ur5_forward_kinematics(q + dq) @ cup
+    cos = (np.einsum("nji,nji->n", Ta[:, :3, :3], Tb[:, :3, :3]) - 1) / 2
+    turn = np.arccos(np.clip(cos, -1, 1))
+    l1 = np.abs(dq).sum(axis=1)
+    assert np.all(turn <= l1 + 1e-7)  # arccos near 1: ~1e-8 of rounding
+    reach = 0.425 + 0.39225 + 0.089159 + 0.10915 + 0.09465 + 0.0823 + 0.15
+    assert np.all(np.linalg.norm(Tb[:, :3, 3] - Ta[:, :3, 3], axis=1) <= reach * l1 + 1e-12)
+
+
+# ---------------------------------------------------------------------- inputs that raise or lie
+class _RaisingArray:
+    def __array__(self, dtype=None, copy=None):
+        raise RuntimeError("__array__ refuses")
+
+
+class _RaisingFloat(float):
+    def __float__(self):
+        raise RuntimeError("__float__ refuses")
+
+    def __repr__(self):
+        raise RuntimeError("__repr__ refuses")
+
+
+class _LyingFloat(float):
+    """``first`` the first time ``float()`` reads it, ``later`` after."""
+
+    def __new__(cls, first, later):
+        obj = super().__new__(cls, first)
+        obj.later, obj.reads = later, 0
+        return obj
+
+    def __float__(self):
+        self.reads += 1
+        return float.__float__(self) if self.reads == 1 else float(self.later)
+
+
+class _LyingArray:
+    def __init__(self, first, later):
+        self.first, self.later, self.reads = first, later, 0
+
+    def __array__(self, dtype=None, copy=None):
+        self.reads += 1
+        return np.array(self.first if self.reads == 1 else self.later, dtype=dtype)
+
+
+class _LyingList(list):
+    """Iterating it (as ``np.asarray`` does) yields ``first``; indexing it (as a driver's
+    ``pose[i]`` would) gives ``later``."""
+
+    def __init__(self, first, later):
+        super().__init__(later)
+        self.first = list(first)
+
+    def __iter__(self):
+        return iter(self.first)
+
+
+GOOD_POSE = [0.5, 0.0, 0.2] + TOP
+MALFORMED_VECTORS = {
+    "tensor with grad": lambda: torch.tensor(GOOD_POSE, requires_grad=True),
+    "raising __array__": _RaisingArray,
+    "raising __float__ item": lambda: [_RaisingFloat(0.5)] + GOOD_POSE[1:],
+    "tensor-with-grad item": lambda: [torch.tensor(0.5, requires_grad=True)] + GOOD_POSE[1:],
+    "nested": lambda: [0.5, [0.0], 0.2, math.pi, 0.0, 0.0],
+    "nested 2-d": lambda: [GOOD_POSE],
+    "None": lambda: None,
+    "None item": lambda: GOOD_POSE[:5] + [None],
+    "string": lambda: "0.5 0 0.2 3.14 0 0",
+    "complex": lambda: np.array(GOOD_POSE, dtype=np.complex128),
+    "bool array": lambda: np.ones(6, dtype=bool),
+    "huge int": lambda: [10**400] + GOOD_POSE[1:],
+    "huge int (repr too long)": lambda: [10**5000] + GOOD_POSE[1:],
+}
+MALFORMED_NUMBERS = {
+    "tensor with grad": lambda: torch.tensor(0.2, requires_grad=True),
+    "raising __float__ and __repr__": lambda: _RaisingFloat(0.2),
+    "huge int": lambda: 10**400,
+    "numpy complex": lambda: np.complex128(0.2),
+    "complex": lambda: 0.2 + 0j,
+    "timedelta64": lambda: np.timedelta64(1, "s"),
+    "string": lambda: "0.2",
+    "None": lambda: None,
+    "bool": lambda: True,
+    "list": lambda: [0.2],
+    "array": lambda: np.array([0.2]),
+}
+
+
+@pytest.mark.parametrize("name", list(MALFORMED_VECTORS))
+def test_a_malformed_pose_or_joint_vector_is_refused_naming_it(name):
+    arm = RecordingArm(KinematicArm().home_q)
+    safe = SafetyLayer(arm)
+    for move, what in ((safe.move_linear, "pose"), (safe.move_joint, "q")):
+        with pytest.raises(UnsafeCommandError, match=rf"^{what} "):
+            move(MALFORMED_VECTORS[name](), speed=0.2, acceleration=0.5)
+    assert arm.received == [] and safe.n_refused == 2
+
+
+@pytest.mark.parametrize("name", list(MALFORMED_NUMBERS))
+@pytest.mark.parametrize("arg", ["speed", "acceleration", "timeout"])
+def test_a_malformed_number_is_refused_naming_it(name, arg):
+    arm = RecoveringArm(KinematicArm().home_q)
+    safe = SafetyLayer(arm)
+    moves = [(safe.move_linear, GOOD_POSE), (safe.move_joint, KinematicArm().home_q)]
+    if (arg, name) == ("timeout", "None"):
+        moves = []  # a move's default timeout (a gripper's timeout may not be None)
+    for move, target in moves:
+        kwargs = {"speed": 0.2, "acceleration": 0.5, arg: MALFORMED_NUMBERS[name]()}
+        with pytest.raises(UnsafeCommandError, match=arg):
+            move(target, **kwargs)
+    assert arm.received == [] and safe.n_refused == len(moves)
+    if arg == "timeout":
+        raw = CountingGripper()
+        g = SafetyGripper(raw)
+        for fn in (g.activate, g.grip, g.release):
+            with pytest.raises(UnsafeCommandError, match="timeout"):
+                fn(timeout=MALFORMED_NUMBERS[name]())
+        with pytest.raises(UnsafeCommandError, match="recovery timeout"):
+            safe.recover_from_protective_stop(timeout=MALFORMED_NUMBERS[name]())
+        assert raw.calls == [] and g.n_refused == 3 and arm.recoveries == []
+
+
+def test_the_gripper_gets_the_checked_timeout_not_a_second_read():
+    raw = CountingGripper()
+    g = SafetyGripper(raw)
+    g.activate(timeout=_LyingFloat(1.0, INF))
+    assert g.grip(timeout=_LyingFloat(1.5, INF)) is True
+    g.release(timeout=_LyingFloat(2.0, 1e308))
+    assert raw.calls == [("activate", 1.0), ("grip", 1.5), ("release", 2.0)]
+    assert all(type(t) is float for _, t in raw.calls)
+
+
+class RecoveringArm(RecordingArm):
+    def __init__(self, q0):
+        super().__init__(q0)
+        self.recoveries = []
+
+    def recover_from_protective_stop(self, *, timeout=30.0):
+        self.recoveries.append(timeout)
+        return True
+
+
+def test_the_arm_gets_the_checked_values_not_a_second_read():
+    home = KinematicArm().home_q
+    arm = RecoveringArm(home)
+    safe = SafetyLayer(arm)
+    into_table = [0.5, 0.0, -0.2] + TOP
+    safe.move_linear(_LyingArray(GOOD_POSE, into_table), speed=_LyingFloat(0.2, 50.0),
+                     acceleration=_LyingFloat(0.5, 1e3), timeout=_LyingFloat(5.0, INF))
+    swung = home + np.array([0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
+    safe.move_joint(_LyingList(list(home), list(swung)), speed=_LyingFloat(0.5, 100.0),
+                    acceleration=0.5, timeout=_LyingFloat(5.0, INF))
+    (_, pose, v, a, t, _), (_, q, vj, _, tj, _) = arm.received
+    assert pose.tolist() == GOOD_POSE and np.allclose(q, home)
+    assert (v, a, t, vj, tj) == (0.2, 0.5, 5.0, 0.5, 5.0)
+    assert all(type(x) is float for x in (v, a, t, vj, tj))
+    assert safe.recover_from_protective_stop(timeout=_LyingFloat(5.0, INF))
+    assert arm.recoveries == [5.0] and type(arm.recoveries[0]) is float
+
+
+@pytest.mark.parametrize("reading", [1e308, -1e308, 1e200])
+def test_a_wild_but_finite_joint_reading_refuses_the_joint_move(reading):
+    # |q - q0| sums to inf: the sample count cannot be computed (it used to raise OverflowError)
+    arm = RecordingArm(np.full(6, reading))
+    with pytest.raises(UnsafeCommandError, match="too long to check"):
+        SafetyLayer(arm).move_joint(KinematicArm().home_q, speed=0.5, acceleration=0.5)
+    assert arm.received == []

@@ -1,5 +1,6 @@
 """The independent safety fuzz (benchmarks/fuzz_safety.py) at 3,000 commands: no unsafe command
-reaches the fake arm or gripper; the oracle itself is checked against textbook geometry and
+reaches the fake arm or gripper (a tool tilted part-way along a joint path, a value that lies
+or raises included); the oracle itself is checked against textbook geometry and
 OpenCV, shown to catch a layer that lets everything through, and kept free of safety.py's
 maths (it imports nothing from safety, safety_limits, safety_checks, safety_gripper, se3 or
 kinematic_arm; se3 only for load_safety's alias of an old revision's import)."""
@@ -39,9 +40,13 @@ def test_no_unsafe_command_reaches_the_arm_in_3000_fuzzed_commands(fuzz):
     assert reached["linear"] >= 100 and reached["joint"] >= 50 and reached["gripper"] >= 100
     for category in ("malformed pose", "special position", "huge rotvec", "denormal rotvec",
                      "malformed joints", "wild", "pose read fault", "joints read fault",
-                     "tcp read fault", "active TCP lost", "dry run", "arm jogged"):
+                     "tcp read fault", "active TCP lost", "dry run", "arm jogged", "tricky pose",
+                     "tricky joints", "wrist turn", "nearby pool target",
+                     "tricky number: lying __float__ (then inf)", "tricky number: huge int",
+                     "tricky number: raising __float__", "tricky number: tensor with grad"):
         assert res["categories"].get(category, 0) >= 5, category
-    for reason in ("2*pi", "TCP offset changed", "NaN or inf", "joint path", "max_move_time"):
+    for reason in ("2*pi", "TCP offset changed", "NaN or inf", "joint path", "max_move_time",
+                   "joint path tilts", "cannot be read as an array"):
         assert res["refusal_reasons"].get(reason, 0) >= 1, reason
 
 
@@ -95,7 +100,8 @@ def test_the_oracle_catches_a_layer_that_lets_everything_through(fuzz):
                    "ill-defined rotation vector", "tip outside the box / below the table",
                    "tilt", "speed", "acceleration", "timeout", "joint limits",
                    "joint path leaves the workspace", "dry run let a move through",
-                   "gripper timeout", "dry run let a gripper command through"):
+                   "gripper timeout", "dry run let a gripper command through",
+                   "joint path tilts the tool", "target not a plain array of numbers"):
         assert res["unsafe_by_reason"].get(reason, 0) >= 1, (reason, res["unsafe_by_reason"])
 
 
@@ -116,6 +122,16 @@ def test_oracle_maths_against_textbook_geometry_and_opencv(fuzz):
         assert fuzz.quat_angle(q, fuzz.quat_from_rotvec(r * 1.01)) == pytest.approx(tilt,
                                                                                      abs=1e-7)
     assert fuzz.quat_from_rotvec([1e308, 1e308, 1e308]) is None  # ill-defined, not NaN
+    # the vectorised angle (atan2 form) agrees with the quaternion angle, near 0 and pi too
+    Ra = np.stack([cv2.Rodrigues(rng.normal(0, 1.5, 3))[0] for _ in range(20)])
+    rotvecs = [rng.normal(0, 1.5, 3) for _ in range(18)] + [np.zeros(3), np.array([0, 0, 1e-9])]
+    Rb = np.stack([cv2.Rodrigues(v)[0] for v in rotvecs])
+    expected = [fuzz.quat_angle(fuzz.quat_from_matrix(a), fuzz.quat_from_matrix(b))
+                for a, b in zip(Ra, Rb, strict=True)]
+    assert np.allclose(fuzz.rotation_angles(Ra, Rb), expected, atol=1e-9)
+    assert fuzz.rotation_angles(np.eye(3), cv2.Rodrigues(np.array([1e-9, 0, 0]))[0]) == \
+        pytest.approx(1e-9, rel=1e-6)
+    assert fuzz.rotation_angles(np.eye(3), np.diag([1.0, -1.0, -1.0])) == pytest.approx(math.pi)
     # trapezoid: triangular below v^2/a, cruise above
     assert fuzz.trapezoid_time(0.1, 0.5, 1.0) == pytest.approx(2 * math.sqrt(0.1))
     assert fuzz.trapezoid_time(1.0, 0.5, 1.0) == pytest.approx(1.0 / 0.5 + 0.5)
@@ -152,7 +168,7 @@ def test_the_oracle_shares_no_code_with_the_safety_layer():
     # object the fuzz loop drives, never called by the oracle)
     project_names = set().union(*project.values()) | {"safety", "load_safety"}
     oracle_defs = {"oracle_fk", "quat_from_rotvec", "quat_from_matrix", "matrix_from_quat",
-                   "quat_angle", "trapezoid_time", "oracle_ik", "Oracle"}
+                   "quat_angle", "rotation_angles", "trapezoid_time", "oracle_ik", "Oracle"}
     found = set()
     for node in tree.body:
         if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and node.name in oracle_defs:
