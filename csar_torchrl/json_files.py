@@ -65,5 +65,6 @@ def read_json(
     except (OSError, UnicodeDecodeError, ValueError, RecursionError) as err:
         # ValueError: not JSON, or an integer longer than Python converts; RecursionError:
         # nesting deeper than the parser's stack
-        raise error(f"{path} is not a valid {what} ({type(err).__name__}: {str(err)[:120]}); "
+        why = " ".join(str(err).split())[:120]
+        raise error(f"{path} is not a valid {what} ({type(err).__name__}: {why}); "
                     "it is corrupted or not the file it should be.") from err

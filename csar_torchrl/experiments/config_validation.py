@@ -108,6 +108,8 @@ REPLAY_BYTES_PER_PIXEL = 14
 #: CartPole (consensus_cartpole): frames per agent, replay size and batch
 MAX_FRAMES = 100_000_000
 MAX_CARTPOLE_BATCH = 65_536
+#: object sets a frozen evaluation cell can hold
+_EVAL_OBJECT_SETS = ("cubes", "cylinders", "novel", "mixed", "unseen")
 
 
 def _steps(lo: int = 1, *, null: bool = False, doc: str = "") -> Int:
@@ -336,8 +338,11 @@ def _csar_schema() -> dict[str, Any]:
         "frozen_eval.every": _steps(0, doc="evaluation period, steps (0: off)"),
         "frozen_eval.robots": ListOf(Str()),
         "frozen_eval.cells": ListOf(Choice("sim", "real")),
-        "frozen_eval.object_sets": ListOf(Choice("cubes", "cylinders", "novel", "mixed",
-                                                 "unseen")),
+        "frozen_eval.object_sets": ListOf(Choice(*_EVAL_OBJECT_SETS)),
+        "frozen_eval.final_object_sets": ListOf(Choice(*_EVAL_OBJECT_SETS),
+                                                doc="evaluated at the last step only"),
+        "frozen_eval.at_start": Bool(doc="also evaluate the start, at step 0"),
+        "frozen_eval.keep_policies": Bool(doc="keep each evaluated policy (policies/)"),
         "frozen_eval.num_scenes": Int(1, MAX_EVAL_SCENES),
         "frozen_eval.picks_per_scene": Int(1, MAX_PICKS_PER_SCENE),
         "frozen_eval.seed_stream": Int(0, _max_seed_stream(), doc="held-out scene seeds stay "

@@ -193,7 +193,8 @@ def train(
         agent_overrides: agent kwargs that replace ``cfg.agent`` entries.
         resume: continue from ``run_dir/checkpoints/LATEST``.
         extra_summary: merged into the summary (e.g. the pre-trained level used).
-        eval_hook: called as ``eval_hook(step=, loop=, tracker=)`` after every iteration; the
+        eval_hook: called as ``eval_hook(step=, loop=, tracker=)`` after every iteration (and
+            with ``step=0`` before the first one, in a run that starts at 0); the
             scalars it returns are logged (e.g. a
             :class:`~csar_torchrl.experiments.frozen_eval.FrozenEvalHook`: frozen greedy
             evaluation at checkpoints); its ``summary()`` goes into the run summary as
@@ -264,6 +265,10 @@ def train(
     runner.register_op("post_step", levels_op)
     for dest, op in instantiate_callbacks(cfg.get("callbacks"), log=_log, names=layout.names):
         runner.register_op(dest, op)
+    if eval_hook is not None and start == 0:  # the start, before any step (if the hook wants)
+        start_scalars = eval_hook(step=0, loop=loop, tracker=tracker)
+        if start_scalars:
+            runner.logger.log(start_scalars, 0)
     result = runner.run(start, rng_state=rng)
     loop.close()
     if cfg.checkpoint.get("clean_on_finish", False):

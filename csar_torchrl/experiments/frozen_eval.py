@@ -26,7 +26,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import RandomPolicy
 
 from csar_torchrl.experiments.run_dir import write_json
-from csar_torchrl.training.checkpoint import CheckpointError, load_checkpoint
+from csar_torchrl.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from csar_torchrl.training.evaluate import HELDOUT_SEED_BASE, evaluate_policy
 
 __all__ = [
@@ -34,13 +34,20 @@ __all__ = [
     "cell_rim_radius",
     "evaluate_cells",
     "format_table",
+    "frozen_curve_auc",
     "load_final_agent_state",
+    "kept_policy_steps",
     "load_policy",
     "make_eval_env",
+    "policy_path",
     "make_eval_hook",
     "plot_eval_table",
     "steps_to_frozen_threshold",
 ]
+
+
+#: the run sub-folder where the frozen evaluation keeps each policy it scored
+POLICY_DIR = "policies"
 
 
 # ----------------------------------------------------------------------------- runs
@@ -66,12 +73,36 @@ def load_final_agent_state(run_dir: str | os.PathLike, robot: str = "real") -> d
     return state["agents"][state["agent_of_env"][state["names"].index(robot)]]
 
 
+def policy_path(run_dir: str | os.PathLike, robot: str, step: int) -> Path:
+    """Where :class:`FrozenEvalHook` keeps the policy of ``robot`` it evaluated at ``step``."""
+    return Path(run_dir) / POLICY_DIR / robot / f"step_{int(step):06d}.pt"
+
+
+def kept_policy_steps(run_dir: str | os.PathLike, robot: str = "real") -> list[int]:
+    """The steps whose evaluated policy of ``robot`` the run kept (``policies/<robot>/``)."""
+    folder = Path(run_dir) / POLICY_DIR / robot
+    if not folder.is_dir():
+        return []
+    return sorted(int(p.stem[5:]) for p in folder.glob("step_*.pt")
+                  if p.stem[5:].isdigit() and not p.is_symlink())
+
+
 def _agent_state(run_dir: Path, cfg, robot: str, step: int | None) -> dict[str, Any]:
     if step is None:
         return load_final_agent_state(run_dir, robot)
     from csar_torchrl.training.strategies import robot_layout
 
+    kept = policy_path(run_dir, robot, step)
+    if kept.is_file():  # the policy a frozen evaluation scored at that step (step 0: the start)
+        return load_checkpoint(kept)
     folder = run_dir / "checkpoints" / f"step_{int(step):06d}"
+    if not (folder / "state.pt").is_file():
+        steps = kept_policy_steps(run_dir, robot)
+        raise FileNotFoundError(
+            f"{run_dir} kept no policy of {robot!r} at step {step}: neither {kept} nor a "
+            f"checkpoint {folder.name}. Kept steps: {steps or 'none'} (frozen_eval.every with "
+            "frozen_eval.keep_policies=true keeps one per evaluated step)."
+        )
     state = load_checkpoint(folder / "state.pt")
     layout = robot_layout(str(cfg.strategy), int(cfg.num_sim))
     if robot not in layout.names:
@@ -88,7 +119,9 @@ def load_policy(
     """The deployed greedy policy of ``robot`` in a run folder (a TorchRL ``QValueActor``).
 
     The net is built from the run's ``config.yaml`` (``net`` section) and loaded from
-    ``final.pt`` (or ``checkpoints/step_<step>/state.pt``) with ``torch.load(weights_only=True)``;
+    ``final.pt``, or with ``step=N`` from the policy the run's frozen evaluation kept at step
+    ``N`` (``policies/<robot>/step_<N>.pt``; ``N = 0`` is the start) or else the checkpoint
+    ``checkpoints/step_<N>/state.pt``, with ``torch.load(weights_only=True)``;
     the actor is in eval mode (BatchNorm running statistics) and writes ``"action"`` for a
     TensorDict of heightmaps, on the sim or on a robot.
 
@@ -274,6 +307,27 @@ def steps_to_frozen_threshold(history: Sequence[Mapping[str, Any]], cell: str, *
     return None
 
 
+def frozen_curve_auc(history: Sequence[Mapping[str, Any]], cell: str, *,
+                     last_step: int) -> float | None:
+    """Normalised area under the frozen success curve of ``cell`` over ``[0, last_step]``.
+
+    The trapezoid rule over the evaluated steps, divided by ``last_step``: 1.0 is a policy
+    that succeeds always from step 0 on. ``None`` unless the curve starts at step 0 and ends at
+    ``last_step`` (an area over part of the run would not compare across runs).
+
+    Examples:
+        >>> h = [{"step": s, "cells": {"c": {"success": v}}} for s, v in [(0, 0.0), (10, 1.0)]]
+        >>> frozen_curve_auc(h, "c", last_step=10)
+        0.5
+    """
+    pts = sorted((int(e["step"]), float(e["cells"][cell]["success"]))
+                 for e in history if cell in e["cells"])
+    if not pts or pts[0][0] != 0 or pts[-1][0] != int(last_step) or last_step <= 0:
+        return None
+    steps, rates = zip(*pts, strict=True)
+    return float(np.trapezoid(rates, steps) / last_step)
+
+
 class FrozenEvalHook:
     """Frozen greedy evaluation of training agents every ``every`` steps (and at the end).
 
@@ -294,13 +348,22 @@ class FrozenEvalHook:
         total_steps: the run's last step (always evaluated).
         robots: robots whose agents are evaluated (``"real"``, ``"sim0"``, ...).
         cells: ``"real"`` and/or ``"sim"`` (the env kinds evaluated on).
-        object_sets: object sets of the eval cells.
+        object_sets: object sets of the eval cells, evaluated at every evaluation step.
+        final_object_sets: object sets evaluated at the last step only (e.g. the novel shapes
+            of a study whose curve is on cubes).
+        at_start: also evaluate at step 0, the start, before any training step (called by
+            ``train`` as ``hook(step=0, ...)``).
+        keep_policies: keep the policy scored at each evaluation step as
+            ``policies/<robot>/step_<N>.pt`` (:func:`policy_path`), so that
+            ``load_policy(run_dir, robot, step=N)`` loads it for every evaluated ``N``.
+            Keeping reads the agent only: the training trajectory is the same with or without.
         num_scenes, picks_per_scene, seed_stream: as in :func:`evaluate_policy`.
     """
 
     def __init__(self, cfg, *, run_dir: str | os.PathLike, every: int, total_steps: int,
                  robots: Sequence[str] = ("real",), cells: Sequence[str] = ("real",),
-                 object_sets: Sequence[str] = ("cubes",), num_scenes: int = 20,
+                 object_sets: Sequence[str] = ("cubes",), final_object_sets: Sequence[str] = (),
+                 at_start: bool = False, keep_policies: bool = False, num_scenes: int = 20,
                  picks_per_scene: int = 5, seed_stream: int = 0) -> None:
         if int(every) < 1:
             raise ValueError(f"frozen evaluation period must be >= 1 step, got {every}.")
@@ -309,6 +372,8 @@ class FrozenEvalHook:
         self.every, self.total_steps = int(every), int(total_steps)
         self.robots, self.cells = list(robots), list(cells)
         self.object_sets = list(object_sets)
+        self.final_object_sets = [o for o in final_object_sets if o not in self.object_sets]
+        self.at_start, self.keep_policies = bool(at_start), bool(keep_policies)
         self.num_scenes, self.picks_per_scene = int(num_scenes), int(picks_per_scene)
         self.seed_stream = int(seed_stream)
         self.threshold = float(cfg.metrics.threshold) if "metrics" in cfg else 0.8
@@ -327,8 +392,20 @@ class FrozenEvalHook:
             self._envs[cell] = make_eval_env(self.cfg, robot, object_set)
         return self._envs[cell]
 
+    def due(self, step: int) -> bool:
+        """Whether ``step`` is an evaluation step (every ``every``, the last, step 0 if
+        ``at_start``)."""
+        if step == 0:
+            return self.at_start
+        return step % self.every == 0 or step == self.total_steps
+
+    def _keep(self, robot: str, step: int, agent: Any) -> None:
+        state = agent.state_dict()
+        keep = {k: state[k] for k in ("config", "net", "averaged_net") if k in state}
+        save_checkpoint(policy_path(self.run_dir, robot, step), {"step": int(step), **keep})
+
     def __call__(self, *, step: int, loop: Any, tracker: Any) -> dict[str, float]:
-        if step % self.every and step != self.total_steps:
+        if not self.due(step):
             return {}
         from csar_torchrl.training.checkpoint import capture_rng_state, restore_rng_state
 
@@ -346,8 +423,10 @@ class FrozenEvalHook:
                 entry: dict[str, Any] = {"step": int(step), "online": tracker.rate(robot),
                                          "cells": {}}
                 self.history[robot] = [e for e in self.history[robot] if e["step"] < step]
+                sets = self.object_sets + (self.final_object_sets
+                                           if step == self.total_steps else [])
                 for kind in self.cells:
-                    for object_set in self.object_sets:
+                    for object_set in sets:
                         cell = f"{kind}/{object_set}"
                         res = evaluate_policy(deployed, self._env(cell),
                                               num_scenes=self.num_scenes,
@@ -356,6 +435,8 @@ class FrozenEvalHook:
                         entry["cells"][cell] = res.summary()
                         scalars[f"frozen/{robot}/{cell}/success"] = res.success_rate
                 self.history[robot].append(entry)
+                if self.keep_policies:
+                    self._keep(robot, step, agent)
         finally:
             restore_rng_state(rng)
         self._write(tracker)
@@ -373,6 +454,13 @@ class FrozenEvalHook:
             out["steps_to_threshold"][robot] = {
                 c: steps_to_frozen_threshold(hist, c, threshold=self.threshold) for c in cells}
             out["final"][robot] = {c: hist[-1]["cells"][c]["success"] for c in cells}
+            if hist:
+                out.setdefault("auc", {})[robot] = {
+                    c: frozen_curve_auc(hist, c, last_step=self.total_steps)
+                    for c in dict.fromkeys(c for e in hist for c in e["cells"])}
+                out.setdefault("start", {})[robot] = (
+                    {c: v["success"] for c, v in hist[0]["cells"].items()}
+                    if hist[0]["step"] == 0 else None)
         return out
 
     def _write(self, tracker: Any) -> None:
@@ -398,6 +486,9 @@ def make_eval_hook(cfg, run_dir: str | os.PathLike) -> FrozenEvalHook | None:
         cfg, run_dir=run_dir, every=int(fe.every), total_steps=int(cfg.total_steps),
         robots=list(fe.get("robots", ["real"])), cells=list(fe.get("cells", ["real"])),
         object_sets=list(fe.get("object_sets", ["cubes", "cylinders", "novel"])),
+        final_object_sets=list(fe.get("final_object_sets") or []),
+        at_start=bool(fe.get("at_start", False)),
+        keep_policies=bool(fe.get("keep_policies", False)),
         num_scenes=int(fe.get("num_scenes", 20)), picks_per_scene=int(fe.get("picks_per_scene", 5)),
         seed_stream=int(fe.get("seed_stream", 0)))
 
@@ -444,9 +535,10 @@ def _plot_frozen_vs_online(history, curves, path: Path, *, threshold: float) -> 
         ax.plot(np.arange(1, y.size + 1), y, color="0.5", lw=1.2, label="online windowed")
         cells = list(hist[-1]["cells"]) if hist else []
         for cell in cells:
-            steps = [e["step"] for e in hist]
-            rate = np.array([e["cells"][cell]["success"] for e in hist])
-            ci = np.array([e["cells"][cell]["wilson95"] for e in hist])
+            points = [e for e in hist if cell in e["cells"]]  # end-only sets: one point
+            steps = [e["step"] for e in points]
+            rate = np.array([e["cells"][cell]["success"] for e in points])
+            ci = np.array([e["cells"][cell]["wilson95"] for e in points])
             ax.errorbar(steps, rate, yerr=[rate - ci[:, 0], ci[:, 1] - rate], marker="o",
                         capsize=3, label=f"frozen greedy {cell}")
         ax.axhline(threshold, color="k", ls="--", lw=0.8)

@@ -270,8 +270,9 @@ def _load_saved_config(path: Path) -> dict[str, Any]:
     try:
         old = OmegaConf.to_container(OmegaConf.load(path), resolve=False)
     except Exception as err:  # noqa: BLE001 - yaml, omegaconf and recursion errors alike
+        why = " ".join(str(err).split())[:120]  # parser messages span lines
         raise RunDirError(f"{path} cannot be read as the run's config ({type(err).__name__}: "
-                          f"{str(err)[:120]}); the run folder is corrupted: start a new run_dir "
+                          f"{why}); the run folder is corrupted: start a new run_dir "
                           "(or restore config.yaml).") from err
     if not isinstance(old, dict):
         raise RunDirError(f"{path} is not a config mapping; start a new run_dir.")

@@ -148,6 +148,9 @@ def load_pretrained(agent: Any, state: Mapping[str, Any]) -> None:
     """
     _load_grown(agent.net, state["net"])
     _load_grown(agent.loss_module, state["loss"])
+    averaged = getattr(agent, "averaged_net", None)
+    if averaged is not None:  # until its first update the average must be the start, not the
+        _load_grown(averaged.module, state["net"])  # initial weights (its first update copies)
 
 
 def _load_grown(module: Any, state: Mapping[str, Any]) -> None:

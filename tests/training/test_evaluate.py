@@ -17,11 +17,14 @@ from csar_torchrl.experiments.frozen_eval import (
     FrozenEvalHook,
     evaluate_cells,
     format_table,
+    kept_policy_steps,
+    load_final_agent_state,
     load_policy,
+    policy_path,
 )
 from csar_torchrl.experiments.studies import compose_csar_config
 from csar_torchrl.modules import DepthHeuristicPolicy, SealFilter, SuctionNet
-from csar_torchrl.training import PixelDQNAgent, derive_seed, save_checkpoint
+from csar_torchrl.training import PixelDQNAgent, derive_seed, load_checkpoint, save_checkpoint
 from csar_torchrl.training.evaluate import (
     HELDOUT_SEED_BASE,
     GroundTruthOracle,
@@ -491,3 +494,54 @@ def test_porous_cells_defeat_the_depth_heuristic_not_the_oracle():
                                     for r in porous_picks)
     finally:
         env.close()
+
+
+def test_the_frozen_curve_starts_at_step_0_keeps_each_policy_and_changes_nothing(tmp_path):
+    cfg = _standin_cfg(tmp_path)
+    plain = train(cfg, strategy="sim_and_real", run_dir=tmp_path / "plain", total_steps=6,
+                  seed=0)
+    run = tmp_path / "hooked"
+    hook = FrozenEvalHook(cfg, run_dir=run, every=3, total_steps=6, robots=["real"],
+                          cells=["real"], object_sets=["cubes"], final_object_sets=["novel"],
+                          at_start=True, keep_policies=True, num_scenes=2, picks_per_scene=2)
+    hooked = train(cfg, strategy="sim_and_real", run_dir=run, total_steps=6, seed=0,
+                   eval_hook=hook)
+    # the fingerprint: evaluating at 0 and keeping every policy leave training unchanged
+    assert hooked["param_checksum"] == plain["param_checksum"]
+    assert hooked["history"] == plain["history"]
+    fe = json.loads((run / "frozen_eval.json").read_text())
+    hist = fe["history"]["real"]
+    assert [e["step"] for e in hist] == [0, 3, 6]
+    assert [sorted(e["cells"]) for e in hist] == [["real/cubes"]] * 2 + [
+        ["real/cubes", "real/novel"]]
+    assert fe["start"]["real"] == {"real/cubes": hist[0]["cells"]["real/cubes"]["success"]}
+    assert 0.0 <= fe["auc"]["real"]["real/cubes"] <= 1.0
+    assert fe["auc"]["real"]["real/novel"] is None  # one point at the end: no curve
+    assert kept_policy_steps(run, "real") == [0, 3, 6]
+    OmegaConf.save(cfg, run / "config.yaml")
+    start = load_checkpoint(policy_path(run, "real", 0))
+    final = load_final_agent_state(run, "real")
+    key = "averaged_net" if "averaged_net" in final else "net"
+    assert all(torch.equal(v, final[key][k]) for k, v in
+               load_checkpoint(policy_path(run, "real", 6))[key].items())
+    assert not all(torch.equal(v, final[key][k]) for k, v in start[key].items()
+                   if v.is_floating_point())
+    for step in (0, 3, 6):
+        assert not load_policy(run, "real", step=step).training
+    with pytest.raises(FileNotFoundError, match=r"Kept steps: \[0, 3, 6\]"):
+        load_policy(run, "real", step=4)
+
+
+def test_a_pretrained_start_is_also_the_averaged_net_until_its_first_update():
+    from csar_torchrl.training.strategies import load_pretrained
+
+    env = SimUR5Env(**SIM32)
+    torch.manual_seed(0)
+    donor = PixelDQNAgent(SuctionNet("lite", heightmap_size=32), action_spec=env.action_spec)
+    torch.manual_seed(1)
+    agent = PixelDQNAgent(SuctionNet("lite", heightmap_size=32), action_spec=env.action_spec,
+                          average_decay=0.9)
+    load_pretrained(agent, donor.state_dict())
+    avg = agent.averaged_net.module.state_dict()
+    assert all(torch.equal(avg[k], v) for k, v in donor.net.state_dict().items())
+    env.close()

@@ -103,6 +103,9 @@ frozen_eval:              # frozen greedy eval on held-out scenes (docs/evaluati
   robots: [real]          # whose agents are evaluated (real, sim0, ...)
   cells: [real]           # env kinds evaluated on: real | sim
   object_sets: [cubes, cylinders, novel]
+  final_object_sets: []   # evaluated at the last step only (e.g. novel shapes of a cube curve)
+  at_start: true          # also evaluate the start, at step 0, before any real step
+  keep_policies: true     # keep each evaluated policy: load_policy(run_dir, "real", step=N)
   num_scenes: 20          # x picks_per_scene = picks per cell
   picks_per_scene: 5
 
