@@ -14,11 +14,13 @@ Sub-packages, upstream to downstream:
 
 ``import csar_torchrl`` registers the Gymnasium id :data:`GYM_ID`
 (``"csar_torchrl/SuctionPick-v0"``, the simulated suction task) without importing the simulator:
-the entry point is a string, so PyBullet loads only when an env is made. Processes started with
-``spawn`` (TorchRL's default, and so the workers of ``GymEnv(GYM_ID, num_envs=2)``) re-import the
-main script, and with it this package; where the main module has no file (a notebook), use the
-id ``"csar_torchrl:csar_torchrl/SuctionPick-v0"``, which makes Gymnasium import the package in
-every process.
+the entry point is a string, so PyBullet loads only when an env is made. Gymnasium 1.x has no
+plugin loading (the ``gymnasium.envs`` entry-point group was read up to 0.29 only), so a process
+that does not import this package does not know the id. Processes started with ``spawn``
+(TorchRL's default, and so the workers of ``GymEnv(GYM_ID, num_envs=2)``) re-import the main
+script, and with it this package; anywhere else (a notebook, ``python -c``, a tool that only
+takes an id) use the id ``"csar_torchrl:csar_torchrl/SuctionPick-v0"``, which makes Gymnasium
+import the package itself in every process.
 
 Examples:
     >>> import gymnasium as gym

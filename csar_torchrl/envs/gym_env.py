@@ -6,10 +6,13 @@ max_height, (1, H, W), float32))``; action: ``Discrete(H * W)`` (row-major pixel
 ``info`` (after ``reset`` and after every ``step``, always the same keys and NumPy types, so that
 Gymnasium's vector envs stack them and TorchRL's ``GymEnv`` reads them into its TensorDict):
 
-- ``"suction_success"``: ``np.bool_`` (``False`` after ``reset``);
+- ``"suction_success"``: a 0-d ``bool`` array (``False`` after ``reset``; an ``np.bool_`` would
+  come back from ``gymnasium.make_vec`` as a ``dtype=object`` array, a Python ``bool`` would break
+  TorchRL's info reader);
 - ``"object_count"``: ``np.int64``, objects left in the workspace;
 - ``"distance"``: ``np.float32``, xy distance (m) from the suction point to the picked object's
-  centre, ``NaN`` when there is none (after ``reset``, a failed pick, the real robot).
+  centre, :data:`NO_DISTANCE` (``-1.0``) when there is none (after ``reset``, a failed pick).
+  Filter with ``distance >= 0``. Not NaN: Gymnasium's ``check_env`` compares infos with ``==``.
 
 Why this is a hand-written wrapper and not TorchRL's ``EnvBase.register_gym`` (checked with
 torchrl 0.14.1 and gymnasium 1.4): that wrapper returns ``reward``/``terminated``/``truncated`` as
@@ -20,7 +23,9 @@ put TensorDict entries into ``info`` (the pick distance is not one).
 
 With TorchRL, ``GymEnv("csar_torchrl/SuctionPick-v0", categorical_action_encoding=True, ...)``
 keeps the action a pixel index (the default one-hot action is ``H * W`` int64 per step), and
-``num_envs=N`` runs N copies in Gymnasium's ``AsyncVectorEnv``.
+``num_envs=N`` runs N copies in Gymnasium's ``AsyncVectorEnv``. Where nothing imports
+``csar_torchrl`` (``python -c``, a notebook: spawned workers then miss the id), pass the id as
+``"csar_torchrl:csar_torchrl/SuctionPick-v0"`` and Gymnasium imports the package.
 """
 
 from __future__ import annotations
@@ -37,13 +42,18 @@ from csar_torchrl import GYM_ID
 from csar_torchrl.envs.sim_env import SimUR5Env
 from csar_torchrl.envs.suction_env import PickOutcome
 
-__all__ = ["SuctionPickGymEnv", "GYM_ID"]
+__all__ = ["NO_DISTANCE", "SuctionPickGymEnv", "GYM_ID"]
+
+#: ``info["distance"]`` when a step has no pick distance (after ``reset``, a failed pick): finite,
+#: so that infos compare equal under the same seed and actions, and never a real distance.
+NO_DISTANCE: float = -1.0
 
 
-def _info(td: TensorDictBase, outcome: PickOutcome | None) -> dict[str, np.generic]:
-    distance = np.nan if outcome is None or outcome.distance is None else outcome.distance
+def _info(td: TensorDictBase, outcome: PickOutcome | None) -> dict[str, np.generic | np.ndarray]:
+    no_distance = outcome is None or outcome.distance is None
+    distance = NO_DISTANCE if no_distance else outcome.distance
     return {
-        "suction_success": np.bool_(bool(td["suction_success"])),
+        "suction_success": np.array(bool(td["suction_success"])),
         "object_count": np.int64(int(td["object_count"])),
         "distance": np.float32(distance),
     }
@@ -64,7 +74,7 @@ class SuctionPickGymEnv(gym.Env):
         >>> obs, info = env.reset(seed=0)
         >>> obs["depth_heightmap"].shape, int(env.action_space.n)
         ((1, 32, 32), 1024)
-        >>> info["distance"].dtype, bool(np.isnan(info["distance"]))
+        >>> info["distance"].dtype, float(info["distance"]) == NO_DISTANCE
         (dtype('float32'), True)
         >>> env.close()
     """
@@ -107,7 +117,7 @@ class SuctionPickGymEnv(gym.Env):
 
         Returns:
             ``(observation, reward, terminated, truncated, info)``; ``info`` holds NumPy values
-            (``distance`` is NaN when the pick had no distance).
+            (``distance`` is :data:`NO_DISTANCE` when the pick had no distance).
         """
         if self._td is None:
             raise RuntimeError("Call reset() before step().")

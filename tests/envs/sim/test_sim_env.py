@@ -14,7 +14,6 @@ from torchrl.envs.utils import check_env_specs
 
 import csar_torchrl.envs as envs_pkg
 from csar_torchrl.envs import PinholeCamera, SimUR5Env
-from csar_torchrl.envs.gym_env import SuctionPickGymEnv
 
 from .sim_configs import SMALL
 
@@ -126,31 +125,11 @@ def test_serial_env_and_parallel_env_with_collector():
     assert batches[0]["next", "color_heightmap"].dtype == torch.uint8
 
 
-class _NanInfoAsSentinel(SuctionPickGymEnv):
-    """Gymnasium's check_env compares infos with ``==``, and NaN != NaN: the env reports "no
-    distance" as NaN (what TorchRL's info reader needs), so the check sees -1 instead."""
-
-    @staticmethod
-    def _fix(info):
-        return {k: (np.float32(-1.0) if k == "distance" and np.isnan(v) else v)
-                for k, v in info.items()}
-
-    def reset(self, **kwargs):
-        obs, info = super().reset(**kwargs)
-        return obs, self._fix(info)
-
-    def step(self, action):
-        *out, info = super().step(action)
-        return (*out, self._fix(info))
-
-
 def test_gymnasium_registration_and_check_env():
     assert envs_pkg.GYM_ID in gym.registry
     env = gym.make(envs_pkg.GYM_ID, render_mode="rgb_array", **TINY)
     try:
-        checked = _NanInfoAsSentinel(render_mode="rgb_array", **TINY)
-        check_env(checked)
-        checked.close()
+        check_env(env.unwrapped)  # infos compare equal: "no distance" is -1, not NaN
         obs, info = env.reset(seed=0)
         assert env.observation_space.contains(obs)
         assert env.render().shape == (32, 32, 3)
