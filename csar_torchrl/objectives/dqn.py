@@ -15,49 +15,22 @@ also regressed onto ``R(s, a') + B``, with ``B = Y - r`` the executed pick's boo
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.modules import QValueActor
-from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
+from torchrl.objectives import DQNLoss, HardUpdate, LossModule, SoftUpdate, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 
 __all__ = [
     "make_dqn_loss",
     "DenseRewardDQNLoss",
-    "tie_loss_buffers",
     "HardTargetUpdate",
     "SoftTargetUpdate",
     "make_target_updater",
+    "TargetBufferSyncWarning",
 ]
-
-
-def tie_loss_buffers(loss_module: DQNLoss, net: torch.nn.Module) -> int:
-    """Makes ``net``'s buffers the very tensor objects that ``loss_module`` holds.
-
-    ``DQNLoss`` keeps the network's Parameter objects but wraps its buffers (BatchNorm running
-    statistics) in new tensors sharing the same storage. Code that rebinds ``buffer.data`` on the
-    net would silently detach the loss's copy. After this call the net's buffers and the loss's
-    online buffers are identical objects. The consensus mixer does not need it (it writes in
-    place, into the shared storage; ``ConsensusMixer.verify`` checks a loss module).
-
-    Returns:
-        the number of buffers tied.
-    """
-    by_ptr = {}
-    for module in net.modules():
-        for name, buf in module._buffers.items():
-            if buf is not None and buf.numel() > 0:
-                by_ptr[(buf.data_ptr(), buf.dtype, tuple(buf.shape))] = (module, name)
-    tied = 0
-    for _, value in loss_module.value_network_params.items(True, True):
-        if isinstance(value, torch.nn.Parameter) or value.numel() == 0:
-            continue
-        hit = by_ptr.get((value.data_ptr(), value.dtype, tuple(value.shape)))
-        if hit is not None:
-            module, name = hit
-            module._buffers[name] = value
-            tied += 1
-    return tied
 
 
 class DenseRewardDQNLoss(DQNLoss):
@@ -151,6 +124,11 @@ def make_dqn_loss(
 ) -> DQNLoss:
     """TorchRL ``DQNLoss`` with Huber loss, a delayed target network and a TD0 estimator.
 
+    The loss checks its target updater at its first forward after one was made: a stock
+    TorchRL ``HardUpdate`` / ``SoftUpdate`` on a network with BatchNorm statistics (which they
+    never copy) gets a :class:`TargetBufferSyncWarning`; use :class:`HardTargetUpdate` or
+    :class:`SoftTargetUpdate` (:func:`make_target_updater`).
+
     Args:
         actor (QValueActor): the greedy Q-value actor (see ``make_q_actor``).
 
@@ -179,24 +157,100 @@ def make_dqn_loss(
     else:
         loss = DQNLoss(actor, **kwargs)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+    loss.register_forward_pre_hook(_check_target_updater)
     return loss
 
 
-def _buffer_pairs(loss_module: DQNLoss):
-    src = loss_module.value_network_params
-    tgt = loss_module.target_value_network_params
-    for key, value in src.items(True, True):
-        if not isinstance(value, torch.nn.Parameter):
-            yield value, tgt.get(key)
+
+
+class TargetBufferSyncWarning(UserWarning):
+    """A target updater that does not copy the value network's BatchNorm statistics.
+
+    TorchRL's ``HardUpdate`` and ``SoftUpdate`` copy the target's buffers once, when they are
+    built, and afterwards update the parameters only: the target's weights follow the online
+    network while its ``running_mean`` / ``running_var`` stay at their first values (or drift
+    with the target's own train-mode forwards). A loss from :func:`make_dqn_loss` warns once,
+    at its first forward after such an updater was made.
+    """
+
+
+# set on a loss by the csar updaters, and once the loss has checked its updater
+_SYNCED_BY_CSAR = "_csar_target_buffers_synced"
+_CHECKED = "_csar_target_updater_checked"
+
+
+def _target_pairs(loss_module: LossModule):
+    """``(name, source, target)`` for every buffer of every delayed network of the loss."""
+    names = [name for name, _ in loss_module.named_children()
+             if name.startswith("target_") and name.endswith("_params")]
+    for target_name in names:
+        source = getattr(loss_module, target_name[len("target_"):])
+        target = getattr(loss_module, target_name)
+        for key, value in source.items(True, True):
+            if not isinstance(value, torch.nn.Parameter) and value.numel() > 0:
+                yield key, value, target.get(key)
+
+
+def _check_target_updater(loss_module: LossModule, args) -> None:
+    state = loss_module.__dict__
+    if state.get(_CHECKED) or torch.compiler.is_compiling():
+        return
+    associated = loss_module._has_update_associated
+    if not associated or not all(associated.values()):
+        return  # no updater made yet (TorchRL's own forward pre-hook warns about that)
+    state[_CHECKED] = True
+    if state.get(_SYNCED_BY_CSAR):
+        return
+    stale = sorted({key[-1] for key, src, _ in _target_pairs(loss_module)
+                    if src.is_floating_point()})
+    if stale:
+        warnings.warn(TargetBufferSyncWarning(
+            f"{type(loss_module).__name__}: its value network has BatchNorm buffers "
+            f"({', '.join(stale)}) that a stock TorchRL HardUpdate/SoftUpdate never copies "
+            "into the target after it is built: the target's weights follow the online net, "
+            "its running statistics do not. Use csar_torchrl.objectives.HardTargetUpdate(loss, "
+            "every=k + 1) (the timing of HardUpdate(value_network_update_interval=k)) or "
+            "SoftTargetUpdate(loss, tau=tau), which copy them too."), stacklevel=2)
+
+
+def _check_every(every: int | None, interval: int | None, where: str) -> int:
+    if interval is not None:
+        if every is not None:
+            raise TypeError(f"{where}: give every= only (interval= is its old name).")
+        warnings.warn(f"{where}(interval=k) is now {where}(every=k) (same behaviour: a copy "
+                      "after steps k, 2k, ...; TorchRL's HardUpdate(value_network_update_"
+                      "interval=k) copies after steps k+1, 2(k+1), ...).", FutureWarning,
+                      stacklevel=3)
+        every = interval
+    every = 10 if every is None else every
+    if isinstance(every, bool) or int(every) != every or every < 1:
+        raise ValueError(f"{where}: every must be an integer >= 1 optimizer step, got {every!r}.")
+    return int(every)
 
 
 class HardTargetUpdate(HardUpdate):
-    """Copies the online network into the target every ``interval`` optimizer steps.
+    """Copies the online network into the target after every ``every`` optimizer steps.
 
-    TorchRL's ``HardUpdate(value_network_update_interval=k)`` copies every ``k + 1`` steps and
-    copies parameters only; here ``interval=k`` means after steps k, 2k, 3k, ... and, with
-    ``include_buffers``, the BatchNorm running statistics are copied too, so the target is an
-    exact copy of the online net.
+    A drop-in for TorchRL's ``HardUpdate`` (same base class, ``state_dict`` and
+    ``counter``; any loss with a delayed network, a stock ``DQNLoss`` included) that differs
+    in two ways:
+
+    * **When.** ``every=k`` copies in the ``step()`` calls k, 2k, 3k, ...
+      ``HardUpdate(value_network_update_interval=k)`` copies in the calls k+1, 2(k+1), ...
+      (its counter counts k calls *between* copies): ``HardTargetUpdate(loss, every=k + 1)``
+      has its timing.
+    * **What.** With ``include_buffers`` (the default) each copy includes the buffers
+      (BatchNorm ``running_mean`` / ``running_var`` / ``num_batches_tracked``), so the target
+      is an exact copy of the online net. ``HardUpdate`` copies the parameters only (the
+      buffers once, when it is built); see :class:`TargetBufferSyncWarning`.
+
+    Args:
+        loss_module: the loss whose ``target_*_params`` are updated.
+
+    Keyword Args:
+        every (int): copy after this many ``step()`` calls (>= 1; default 10).
+        include_buffers (bool): copy the buffers too.
+        interval (int): the old name of ``every`` (same meaning; a ``FutureWarning``).
 
     Examples:
         >>> from torchrl.data import Categorical
@@ -204,46 +258,80 @@ class HardTargetUpdate(HardUpdate):
         >>> from csar_torchrl.objectives import HardTargetUpdate, make_dqn_loss
         >>> loss = make_dqn_loss(make_q_actor(SuctionNet("lite", heightmap_size=16),
         ...                                   action_spec=Categorical(256)))
-        >>> updater = HardTargetUpdate(loss, interval=10)
-        >>> updater.interval
-        10
+        >>> updater = HardTargetUpdate(loss, every=3)
+        >>> copies = []
+        >>> for step in range(1, 8):
+        ...     copy_now = updater.copies_on_next_step
+        ...     updater.step()
+        ...     if copy_now:
+        ...         copies.append(step)
+        >>> copies
+        [3, 6]
+        >>> updater.value_network_update_interval   # TorchRL's name for the same timing
+        2
     """
 
-    def __init__(self, loss_module: DQNLoss, *, interval: int = 10, include_buffers: bool = True):
-        if int(interval) < 1:
-            raise ValueError(f"target update interval must be >= 1 step, got {interval}.")
-        super().__init__(loss_module, value_network_update_interval=int(interval) - 1)
-        self.interval = int(interval)
-        self.include_buffers = include_buffers
+    def __init__(self, loss_module: LossModule, *, every: int | None = None,
+                 include_buffers: bool = True, interval: int | None = None) -> None:
+        every = _check_every(every, interval, "HardTargetUpdate")
+        super().__init__(loss_module, value_network_update_interval=every - 1)
+        self.every = every
+        self.include_buffers = bool(include_buffers)
+        loss_module.__dict__[_SYNCED_BY_CSAR] = True
+
+    @property
+    def copies_on_next_step(self) -> bool:
+        """Whether the next :meth:`step` copies the online network."""
+        return self.counter == self.value_network_update_interval
 
     def step(self) -> None:
-        copy_now = self.counter == self.value_network_update_interval
+        copy_now = self.copies_on_next_step
         super().step()
         if copy_now and self.include_buffers:
             with torch.no_grad():
-                for src, tgt in _buffer_pairs(self.loss_module):
+                for _, src, tgt in _target_pairs(self.loss_module):
                     tgt.copy_(src)
 
 
 class SoftTargetUpdate(SoftUpdate):
     """Polyak update ``psi^- <- (1 - tau) psi^- + tau psi`` after every optimizer step.
 
-    With ``include_buffers``, floating-point buffers are averaged the same way and integer buffers
-    (``num_batches_tracked``) copied.
+    TorchRL's ``SoftUpdate(loss, tau=tau)`` with, under ``include_buffers`` (the default), the
+    buffers updated too: floating-point ones (BatchNorm running statistics) averaged the same
+    way, integer ones (``num_batches_tracked``) copied. ``SoftUpdate`` averages the parameters
+    only; see :class:`TargetBufferSyncWarning`.
+
+    Args:
+        loss_module: the loss whose ``target_*_params`` are updated.
+
+    Keyword Args:
+        tau (float): ``0 < tau <= 1``.
+        include_buffers (bool): update the buffers too.
+
+    Examples:
+        >>> from torchrl.data import Categorical
+        >>> from csar_torchrl.modules import SuctionNet, make_q_actor
+        >>> from csar_torchrl.objectives import SoftTargetUpdate, make_dqn_loss
+        >>> loss = make_dqn_loss(make_q_actor(SuctionNet("lite", heightmap_size=16),
+        ...                                   action_spec=Categorical(256)))
+        >>> SoftTargetUpdate(loss, tau=0.05).eps   # TorchRL's eps = 1 - tau
+        0.95
     """
 
-    def __init__(self, loss_module: DQNLoss, *, tau: float = 0.05, include_buffers: bool = True):
+    def __init__(self, loss_module: LossModule, *, tau: float = 0.05,
+                 include_buffers: bool = True) -> None:
         if not 0.0 < tau <= 1.0:
             raise ValueError(f"soft target update needs 0 < tau <= 1, got {tau}.")
         super().__init__(loss_module, tau=tau)
         self.tau = float(tau)
-        self.include_buffers = include_buffers
+        self.include_buffers = bool(include_buffers)
+        loss_module.__dict__[_SYNCED_BY_CSAR] = True
 
     def step(self) -> None:
         super().step()
         if self.include_buffers:
             with torch.no_grad():
-                for src, tgt in _buffer_pairs(self.loss_module):
+                for _, src, tgt in _target_pairs(self.loss_module):
                     if tgt.is_floating_point():
                         tgt.lerp_(src, self.tau)
                     else:
@@ -251,11 +339,33 @@ class SoftTargetUpdate(SoftUpdate):
 
 
 def make_target_updater(
-    loss_module: DQNLoss, *, kind: str = "hard", interval: int = 10, tau: float = 0.05
+    loss_module: LossModule, *, kind: str = "hard", every: int | None = None,
+    tau: float = 0.05, interval: int | None = None,
 ) -> HardTargetUpdate | SoftTargetUpdate:
-    """``kind="hard"``: copy every ``interval`` steps; ``kind="soft"``: Polyak with ``tau``."""
+    """The target updater of a loss; both copy the BatchNorm statistics too.
+
+    Args:
+        loss_module: the loss whose target network is updated.
+
+    Keyword Args:
+        kind (str): ``"hard"``: :class:`HardTargetUpdate` (a copy after every ``every`` steps,
+            default 10); ``"soft"``: :class:`SoftTargetUpdate` (Polyak with ``tau``).
+        every (int): the hard update's period in optimizer steps.
+        tau (float): the soft update's rate.
+        interval (int): the old name of ``every`` (same meaning; a ``FutureWarning``).
+
+    Examples:
+        >>> from torchrl.data import Categorical
+        >>> from csar_torchrl.modules import SuctionNet, make_q_actor
+        >>> from csar_torchrl.objectives import make_dqn_loss, make_target_updater
+        >>> loss = make_dqn_loss(make_q_actor(SuctionNet("lite", heightmap_size=16),
+        ...                                   action_spec=Categorical(256)))
+        >>> make_target_updater(loss, kind="hard", every=10).every
+        10
+    """
     if kind == "hard":
-        return HardTargetUpdate(loss_module, interval=interval)
+        every = _check_every(every, interval, "make_target_updater")
+        return HardTargetUpdate(loss_module, every=every)
     if kind == "soft":
         return SoftTargetUpdate(loss_module, tau=tau)
     raise ValueError(f"target_update must be 'hard' or 'soft', got {kind!r}.")

@@ -54,8 +54,10 @@ class PixelDQNAgent:
     Args:
         net (nn.Module): the online Q-map network ``(color, depth) -> [*B, 1, H, W]``
             (e.g. :class:`~csar_torchrl.modules.SuctionNet`). The agent trains this very object:
-            ``agent.net``, ``agent.loss_module`` and ``agent.optimizer`` share its Parameter and
-            buffer objects, so in-place mixing (``param.data = ...``) is seen by all of them.
+            ``agent.net``, ``agent.loss_module`` and ``agent.optimizer`` read its parameters
+            and BatchNorm statistics from the same storage (the loss holds the net's Parameter
+            objects and its own tensor objects over the buffers' storage), so a consensus mix,
+            which writes into that storage in place, is seen by all of them.
 
     Keyword Args:
         action_spec (Categorical): ``env.action_spec``, ``Categorical(H*W)``.
@@ -71,9 +73,13 @@ class PixelDQNAgent:
             ``EGreedyModule``; :class:`~csar_torchrl.modules.PixelEGreedyModule`).
         explore_local_sigma (float): standard deviation of a local pick's offset from the
             greedy pixel, in heightmap pixels.
-        target_update (str): ``"hard"`` (copy every ``target_update_interval`` steps) or
-            ``"soft"`` (Polyak with ``tau`` every step).
-        target_update_interval (int): hard-update period in optimizer steps.
+        target_update (str): ``"hard"`` (copy the net, BatchNorm statistics included, after
+            every ``target_update_interval`` steps) or ``"soft"`` (Polyak with ``tau`` every
+            step, BatchNorm statistics included); see
+            :func:`~csar_torchrl.objectives.make_target_updater`.
+        target_update_interval (int): hard-update period ``k`` in optimizer steps: copies after
+            steps k, 2k, ... (:class:`~csar_torchrl.objectives.HardTargetUpdate` ``every=k``;
+            TorchRL's ``HardUpdate(value_network_update_interval=k - 1)`` has this timing).
         tau (float): soft-update rate.
         replay_capacity (int): replay size.
         batch_size (int): replayed transitions per step; each step trains on the newest
@@ -215,7 +221,7 @@ class PixelDQNAgent:
                                             use_action_mask=use_action_mask)
             self._act_policy = TensorDictSequential(self._act_greedy, self.exploration_module)
         self.target_updater = make_target_updater(
-            self.loss_module, kind=target_update, interval=target_update_interval, tau=tau
+            self.loss_module, kind=target_update, every=target_update_interval, tau=tau
         )
         params = list(self.net.parameters())
         if optimizer == "sgd":

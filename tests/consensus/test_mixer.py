@@ -200,7 +200,7 @@ def _loss_running_mean(loss):
 
 def test_stock_dqnloss_built_before_mixer_reads_mixed_batchnorm_statistics():
     nets, losses = _bn_dqn_agents()
-    mixer = ConsensusMixer(nets, Topology.complete(2))  # no tie_loss_buffers, no registration
+    mixer = ConsensusMixer(nets, Topology.complete(2))  # no set-up step, no registration
     mixer.mix()
     for net, loss in zip(nets, losses, strict=True):
         torch.testing.assert_close(net[1].running_mean, torch.full((8,), 0.5))

@@ -1,15 +1,18 @@
+import warnings
+
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import Categorical
+from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from csar_torchrl.modules import SuctionNet, make_q_actor
 from csar_torchrl.objectives import (
     HardTargetUpdate,
     SoftTargetUpdate,
+    TargetBufferSyncWarning,
     make_dqn_loss,
     make_target_updater,
-    tie_loss_buffers,
 )
 
 H = 16
@@ -30,7 +33,6 @@ def _setup():
     torch.manual_seed(0)
     net = SuctionNet("lite", heightmap_size=H, lite_width=4, lite_stride=2)
     loss = make_dqn_loss(make_q_actor(net, action_spec=Categorical(H * H)))
-    tie_loss_buffers(loss, net)
     return net, loss
 
 
@@ -94,7 +96,7 @@ def test_gradient_only_at_executed_pixel():
 
 def test_hard_update_interval_means_what_it_says():
     net, loss = _setup()
-    updater = HardTargetUpdate(loss, interval=3)
+    updater = HardTargetUpdate(loss, every=3)
     opt = torch.optim.SGD(net.parameters(), lr=0.1)
     _, target0 = _online_target(loss)
     copies = []
@@ -133,22 +135,134 @@ def test_soft_update_moves_towards_online():
     with pytest.raises(ValueError, match="'hard' or 'soft'"):
         make_target_updater(loss, kind="polyak")
     with pytest.raises(ValueError, match=">= 1"):
-        HardTargetUpdate(loss, interval=0)
+        HardTargetUpdate(loss, every=0)
 
 
-def test_tied_buffers_follow_data_rebinding():
-    """Consensus rebinds ``param.data``/``buffer.data``; the loss must see the new values."""
+def test_in_place_writes_reach_the_loss_without_any_tying():
+    """The consensus mixer writes into the net's storage; the loss's own buffer objects and the
+    net's Parameters see those writes."""
     net, loss = _setup()
     bn = net.head[0]
-    new_mean = torch.full_like(bn.running_mean, 3.0)
-    bn.running_mean.data = new_mean
+    with torch.no_grad():
+        bn.running_mean.copy_(torch.full_like(bn.running_mean, 3.0))
+        net.head[2].weight.fill_(0.5)
     key = next(k for k, v in loss.value_network_params.items(True, True)
-               if v is bn.running_mean)
-    assert torch.equal(loss.value_network_params.get(key), new_mean)
-    w = net.head[2].weight
-    w.data = torch.full_like(w, 0.5)
-    assert any(v is w and torch.all(v == 0.5)
+               if k[-1] == "running_mean" and v.data_ptr() == bn.running_mean.data_ptr())
+    assert torch.all(loss.value_network_params.get(key) == 3.0)
+    assert any(v is net.head[2].weight and torch.all(v == 0.5)
                for _, v in loss.value_network_params.items(True, True))
+
+
+def _copy_steps(updater, loss, num_steps):
+    """The ``step()`` calls (1-based) after which the target's parameters equal the online's,
+    the online net being moved before every call."""
+    vp, tp = loss.value_network_params, loss.target_value_network_params
+    keys = [k for k, v in vp.items(True, True) if isinstance(v, torch.nn.Parameter)]
+    steps = []
+    for step in range(1, num_steps + 1):
+        with torch.no_grad():
+            for k in keys:
+                vp.get(k).add_(1.0)
+        updater.step()
+        if all(torch.equal(vp.get(k), tp.get(k)) for k in keys):
+            steps.append(step)
+    return steps
+
+
+@pytest.mark.parametrize("k", [1, 3, 10])
+def test_hard_update_timing_against_torchrls(k):
+    """TorchRL's HardUpdate(value_network_update_interval=k) copies after steps k+1, 2(k+1),
+    ...; ours, every=k, after k, 2k, ...: every=k+1 is TorchRL's timing exactly."""
+    n = 3 * (k + 1)
+    _, loss = _setup()
+    stock = _copy_steps(HardUpdate(loss, value_network_update_interval=k), loss, n)
+    assert stock == list(range(k + 1, n + 1, k + 1))
+    _, loss = _setup()
+    assert _copy_steps(HardTargetUpdate(loss, every=k + 1), loss, n) == stock
+    _, loss = _setup()
+    assert _copy_steps(HardTargetUpdate(loss, every=k), loss, n) == list(range(k, n + 1, k))
+    _, loss = _setup()
+    assert _copy_steps(make_target_updater(loss, kind="hard", every=k), loss, n) == \
+        list(range(k, n + 1, k))
+
+
+def test_interval_is_the_old_name_of_every():
+    _, loss = _setup()
+    with pytest.warns(FutureWarning, match="every="):
+        old = HardTargetUpdate(loss, interval=4)
+    assert old.every == 4 and old.value_network_update_interval == 3
+    with pytest.warns(FutureWarning, match="every="):
+        assert make_target_updater(_setup()[1], interval=4).every == 4
+    with pytest.raises(TypeError, match="every= only"):
+        HardTargetUpdate(_setup()[1], every=4, interval=4)
+
+
+def _bn_buffers(tensordict):
+    return {k: v for k, v in tensordict.items(True, True)
+            if k[-1] in ("running_mean", "running_var")}
+
+
+def _move_online_buffers(loss):
+    with torch.no_grad():
+        for v in _bn_buffers(loss.value_network_params).values():
+            v.add_(1.5)
+
+
+@pytest.mark.parametrize("make_stock", [
+    lambda loss: HardUpdate(loss, value_network_update_interval=0),
+    lambda loss: SoftUpdate(loss, tau=0.5),
+], ids=["HardUpdate", "SoftUpdate"])
+def test_a_stock_updater_on_a_batchnorm_net_warns(make_stock):
+    """TorchRL's updaters copy the parameters only: the target's BatchNorm statistics go stale;
+    a loss from make_dqn_loss says so at its first forward, once."""
+    net, loss = _setup()
+    updater = make_stock(loss)
+    with pytest.warns(TargetBufferSyncWarning, match="running_mean, running_var"):
+        loss(_batch(3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", TargetBufferSyncWarning)
+        loss(_batch(3))  # once per loss
+    # the trap itself: a full copy of the weights, none of the statistics
+    _move_online_buffers(loss)
+    updater.step()
+    online, target = (_bn_buffers(loss.value_network_params),
+                      _bn_buffers(loss.target_value_network_params))
+    assert online and not any(torch.equal(online[k], target[k]) for k in online)
+
+
+@pytest.mark.parametrize("make_ours,share", [
+    (lambda loss: HardTargetUpdate(loss, every=1), 1.0),
+    (lambda loss: SoftTargetUpdate(loss, tau=0.5), 0.5),
+    (lambda loss: make_target_updater(loss, kind="hard", every=1), 1.0),
+], ids=["HardTargetUpdate", "SoftTargetUpdate", "make_target_updater"])
+@pytest.mark.parametrize("stock_loss", [False, True], ids=["make_dqn_loss", "DQNLoss"])
+def test_our_updaters_sync_batchnorm_statistics_without_a_warning(make_ours, share,
+                                                                  stock_loss):
+    torch.manual_seed(0)
+    net = SuctionNet("lite", heightmap_size=H, lite_width=4, lite_stride=2)
+    actor = make_q_actor(net, action_spec=Categorical(H * H))
+    loss = DQNLoss(actor, delay_value=True) if stock_loss else make_dqn_loss(actor)
+    updater = make_ours(loss)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", TargetBufferSyncWarning)
+        loss(_batch(3))
+    _move_online_buffers(loss)
+    before = {k: v.clone() for k, v in _bn_buffers(loss.target_value_network_params).items()}
+    updater.step()
+    online, target = (_bn_buffers(loss.value_network_params),
+                      _bn_buffers(loss.target_value_network_params))
+    assert {k[-1] for k in online} == {"running_mean", "running_var"}
+    for k in online:
+        torch.testing.assert_close(target[k], torch.lerp(before[k], online[k], share))
+
+
+def test_a_net_without_buffers_does_not_warn_with_a_stock_updater():
+    loss = make_dqn_loss(make_q_actor(_ConstantMap(torch.zeros(H, H)),
+                                      action_spec=Categorical(H * H)))
+    HardUpdate(loss, value_network_update_interval=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", TargetBufferSyncWarning)
+        loss(_batch(2))
 
 
 class _ConstantMap(torch.nn.Module):

@@ -56,14 +56,15 @@ def test_net_loss_optimizer_share_objects():
 
 
 def test_in_place_mixing_is_seen_by_loss_optimizer_and_target():
-    """Consensus rebinds ``param.data`` between backward and step; everything must follow."""
+    """A new value of a parameter between backward and step is seen by the optimizer and the
+    target copy, even a rebound ``param.data`` (the consensus mixer writes in place)."""
     env = fake_suction_env(H)
     agent = _agent(env, target_update_interval=1, lr=0.1, momentum=0.0)
     _play(agent, env, env.reset(), 1)
     agent.backward()
     w = agent.net.head[2].weight
     grad = w.grad.clone()
-    w.data = torch.full_like(w, 0.25)  # what a mixer does: a new view / tensor
+    w.data = torch.full_like(w, 0.25)  # a new tensor: harsher than the mixer's in-place write
     agent.optimizer_step()  # SGD step on the mixed value, then hard target copy
     torch.testing.assert_close(w.detach(), 0.25 - 0.1 * grad)
     target = next(v for k, v in agent.loss_module.target_value_network_params.items(True, True)

@@ -45,7 +45,7 @@ loss:
   gamma: 0.5
   loss_function: smooth_l1  # Huber (the paper's); l2 needs rewards scaled to ~1
   reward_scale: 1.0
-  hard_update_freq: 10
+  hard_update_every: 10     # target copy after steps 10, 20, ... (= sota's hard_update_freq: 9)
   num_updates: 1            # optimizer steps per collected batch
 
 logger:

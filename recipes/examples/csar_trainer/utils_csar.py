@@ -93,7 +93,7 @@ def make_agents(cfg: DictConfig, env):
     check_loss_scale(cfg.loss.loss_function, cfg.loss.reward_scale, 2000.0)
     losses = [make_dqn_loss(a, gamma=cfg.loss.gamma, loss_function=cfg.loss.loss_function)
               for a in actors]
-    updaters = [make_target_updater(loss, interval=cfg.loss.hard_update_freq) for loss in losses]
+    updaters = [make_target_updater(loss, every=cfg.loss.hard_update_every) for loss in losses]
     loss = MultiAgentDQNLoss(losses, reward_scale=cfg.loss.reward_scale)
     return nets, actors, PerAgentPolicy(actors, egreedy), egreedy, mixer, hook, loss, updaters
 

@@ -42,7 +42,7 @@ loss:                       # torchrl.objectives.DQNLoss
   gamma: 0.5                # the paper's
   loss_function: smooth_l1  # Huber, the paper's; l2 needs rewards scaled to ~1 (see utils)
   reward_scale: 1.0         # rewards x this inside the loss only (the replay keeps the env's)
-  hard_update_freq: 10      # copy the target every 10 optimizer steps
+  hard_update_every: 10     # target copy after steps 10, 20, ... (= sota's hard_update_freq: 9)
   num_updates: 1            # optimizer steps per collected batch
 
 logger:

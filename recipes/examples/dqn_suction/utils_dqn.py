@@ -65,7 +65,7 @@ def make_loss(cfg: DictConfig, actor, env: SimUR5Env):
     """TorchRL ``DQNLoss`` (TD0, delayed target) and its target updater."""
     check_loss_scale(cfg.loss.loss_function, cfg.loss.reward_scale, env.reward_fn(True, 0.0))
     loss = make_dqn_loss(actor, gamma=cfg.loss.gamma, loss_function=cfg.loss.loss_function)
-    updater = make_target_updater(loss, kind="hard", interval=cfg.loss.hard_update_freq)
+    updater = make_target_updater(loss, kind="hard", every=cfg.loss.hard_update_every)
     return loss, updater
 
 
