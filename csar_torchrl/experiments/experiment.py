@@ -23,7 +23,7 @@ import os
 import random
 import shutil
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -44,7 +44,12 @@ from csar_torchrl.experiments.run_dir import (
 )
 from csar_torchrl.experiments.run_logger import logger_from_config
 from csar_torchrl.modules import resolve_precision
-from csar_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
+from csar_torchrl.training.checkpoint import (
+    capture_rng_state,
+    load_checkpoint,
+    restore_rng_state,
+    save_checkpoint,
+)
 from csar_torchrl.training.csar import CSARLoop, derive_seed
 from csar_torchrl.training.metrics import SuccessTracker
 from csar_torchrl.training.runner import (
@@ -122,29 +127,62 @@ def _recoverable_errors() -> tuple[type[BaseException], ...]:
 class LevelSaver:
     """``post_step`` op of ``sim_only`` pre-training: saves the agent at each success level.
 
-    The first step the main robot's windowed success (over a full window) reaches a level, the
-    agent goes to ``level_dir/level_X.pt``; the run stops once every level is reached.
+    The first step the main robot's success reaches a level, the agent goes to
+    ``level_dir/level_X.pt``; the run stops once every level is reached. The success is the
+    windowed online success over a full window, or, with ``measure``, what ``measure(agent)``
+    returns every ``every`` steps (the frozen greedy success on held-out scenes: a level that
+    means what its name says); the global RNG states are restored around ``measure``, so the
+    pre-training trajectory is the one it would be without measuring.
     """
 
     def __init__(self, levels: Sequence[float], *, level_dir: str | os.PathLike | None,
                  agent: Any, main: str, window: int,
-                 reached: Mapping[str, int] | None = None) -> None:
+                 reached: Mapping[str, int] | None = None,
+                 measure: Callable[[Any], float] | None = None, every: int = 1,
+                 measured: Sequence[Sequence[float]] | None = None) -> None:
         self.levels = sorted(float(lv) for lv in levels)
         self.level_dir, self.agent, self.main, self.window = level_dir, agent, main, int(window)
         self.reached: dict[str, int] = dict(reached or {})
+        self.measure, self.every = measure, int(every)
+        if self.every < 1:
+            raise ValueError(f"the level measurement period must be >= 1 step, got {every}.")
+        #: ``[step, success]`` of every measurement (frozen levels only)
+        self.measured: list[list[float]] = [list(m) for m in measured or []]
+
+    def _rate(self, step: int, tracker: Any) -> float | None:
+        if self.measure is None:
+            if tracker.steps(self.main) < self.window:
+                return None
+            return tracker.rate(self.main)
+        if step % self.every:
+            return None
+        rng = capture_rng_state()
+        try:
+            rate = float(self.measure(self.agent))
+        finally:
+            restore_rng_state(rng)
+        self.measured.append([int(step), rate])
+        return rate
 
     def __call__(self, *, step: int, out: Any, runner: Any) -> bool:
-        tracker = runner.tracker
-        rate = tracker.rate(self.main)
+        if not self.levels or all(f"{lv:.2f}" in self.reached for lv in self.levels):
+            return bool(self.levels)
+        rate = self._rate(step, runner.tracker)
+        if rate is None:
+            return False
         for lv in self.levels:
             key = f"{lv:.2f}"
-            if key not in self.reached and tracker.steps(self.main) >= self.window \
-                    and rate >= lv:
+            if key not in self.reached and rate >= lv:
                 self.reached[key] = step
                 save_checkpoint(level_path(self.level_dir, lv), {
                     "agent": self.agent.state_dict(), "level": lv, "step": step,
-                    "success_rate": rate})
-        return bool(self.levels) and all(f"{lv:.2f}" in self.reached for lv in self.levels)
+                    "success_rate": rate,
+                    "measure": "online" if self.measure is None else "frozen"})
+        return all(f"{lv:.2f}" in self.reached for lv in self.levels)
+
+    def close(self) -> None:
+        if hasattr(self.measure, "close"):
+            self.measure.close()
 
 
 def _eval_op(eval_hook: Any):
@@ -164,6 +202,8 @@ def train(
     init_state: Mapping[str, Any] | None = None,
     levels: Sequence[float] = (),
     level_dir: str | os.PathLike | None = None,
+    level_measure: Callable[[Any], float] | None = None,
+    level_every: int = 1,
     agent_overrides: Mapping[str, Any] | None = None,
     resume: bool = False,
     extra_summary: Mapping[str, Any] | None = None,
@@ -190,6 +230,10 @@ def train(
         levels: ``sim_only`` pre-training: save the agent to ``level_dir/level_X.pt`` the first
             step the main robot's windowed success reaches each level; stop after the last one.
         level_dir: where level files go.
+        level_measure: ``f(agent) -> success`` that replaces the windowed success for the
+            levels (:func:`~csar_torchrl.experiments.frozen_eval.frozen_level_measure`: greedy
+            on held-out sim scenes), called every ``level_every`` steps.
+        level_every: the period of ``level_measure``, steps.
         agent_overrides: agent kwargs that replace ``cfg.agent`` entries.
         resume: continue from ``run_dir/checkpoints/LATEST``.
         extra_summary: merged into the summary (e.g. the pre-trained level used).
@@ -245,11 +289,14 @@ def train(
 
     state = checkpointer.load(agents, resume_from) if start > 0 else {}
     levels_op = LevelSaver(levels, level_dir=level_dir, agent=agents[0], main=layout.main,
-                           window=window, reached=state.get("levels_reached"))
+                           window=window, reached=state.get("levels_reached"),
+                           measure=level_measure, every=level_every,
+                           measured=state.get("levels_measured"))
     runner = Runner(loop, agents=agents, tracker=tracker, checkpointer=checkpointer,
                     logger=None, total_steps=total_steps, every=int(cfg.checkpoint.every),
                     reset_envs=reset_envs, seed=seed, mixer=mixer,
-                    extra_state=lambda: {"levels_reached": levels_op.reached})
+                    extra_state=lambda: {"levels_reached": levels_op.reached,
+                                         "levels_measured": levels_op.measured})
     rng = runner.restore(state) if start > 0 else None
     runner.logger = logger_from_config(run_dir, cfg.logger, hparams=cfg,
                                        resume_step=start if resume else None)
@@ -294,6 +341,7 @@ def train(
         "final_success": {n: tracker.rate(n) for n in layout.names},
         "history": {n: [int(v) for v in tracker.history[n]] for n in layout.names},
         "levels_reached": levels_op.reached,
+        **({"levels_measured": levels_op.measured} if level_measure is not None else {}),
         "stopped_early": result.stopped_early,
         "param_checksum": [param_checksum(a.net) for a in agents],
         "num_mixes": loop.num_mixes,
@@ -333,6 +381,9 @@ def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
         # the sim's graded reward measures mu to the nearest flat-top centre (it was once
         # the bounding-box centre): caches pre-trained on the old reward are not reused
         parts["graded_mu"] = "top_centres"
+    measure = _level_measure_config(cfg)
+    if measure is not None:  # frozen levels: another pre-training stop, another cache
+        parts["level_measure"] = measure
     return {
         **parts,
         "env": env,
@@ -353,6 +404,17 @@ def _changing(section: DictConfig, overrides: Any) -> dict[str, Any]:
     plain = _plain(section)
     return {key: value for key, value in _plain(overrides or {}).items()
             if (key in plain if value is None else plain.get(key, _ABSENT) != value)}
+
+
+def _level_measure_config(cfg: DictConfig) -> dict[str, Any] | None:
+    """``pretrain.frozen`` as plain data when levels are frozen greedy success, else None."""
+    if str(cfg.pretrain.get("level_measure", "online")) != "frozen":
+        return None
+    fz = _plain(cfg.pretrain.get("frozen") or {})
+    return {"every": int(fz.get("every", 10)), "object_set": str(fz.get("object_set", "cubes")),
+            "num_scenes": int(fz.get("num_scenes", 10)),
+            "picks_per_scene": int(fz.get("picks_per_scene", 5)),
+            "seed_stream": int(fz.get("seed_stream", 1))}
 
 
 def _pretraining_config(cfg: DictConfig) -> DictConfig:
@@ -417,20 +479,34 @@ def ensure_pretrained(cfg: DictConfig, level: float) -> tuple[dict[str, Any], di
             levels = sorted({float(lv) for lv in cfg.pretrain.levels if float(lv) <= level}
                             | {level})
             keep = OmegaConf.merge(cfg, {"checkpoint": {"clean_on_finish": False}})
+            measure = _level_measure_config(cfg)
+            frozen = None
+            if measure is not None:
+                from csar_torchrl.experiments.frozen_eval import FrozenLevelMeasure
+
+                frozen = FrozenLevelMeasure(cfg, object_set=measure["object_set"],
+                                            num_scenes=measure["num_scenes"],
+                                            picks_per_scene=measure["picks_per_scene"],
+                                            seed_stream=measure["seed_stream"])
             summary = train(keep, strategy="sim_only", run_dir=cache,
                             total_steps=int(cfg.pretrain.max_steps),
                             seed=int(cfg.pretrain.seed), levels=levels, level_dir=cache,
+                            level_measure=frozen,
+                            level_every=measure["every"] if measure else 1,
                             agent_overrides=cfg.pretrain.agent, resume=resume)
             if not path.is_file():
+                got = (f"frozen greedy success {max(r for _, r in summary['levels_measured']):.2f}"
+                       " at best" if summary.get("levels_measured") else
+                       f"final windowed success {summary['final_success']['sim0']:.2f}")
                 raise RuntimeError(
                     f"sim pre-training did not reach success {level} within "
-                    f"pretrain.max_steps={cfg.pretrain.max_steps} (final windowed success "
-                    f"{summary['final_success']['sim0']:.2f}); raise pretrain.max_steps or "
-                    "lower pretrain.level."
+                    f"pretrain.max_steps={cfg.pretrain.max_steps} ({got}); raise "
+                    "pretrain.max_steps or lower pretrain.level."
                 )
     state = load_checkpoint(path)
     info = {"level": float(state["level"]), "step": int(state["step"]),
-            "success_rate": float(state["success_rate"]), "cache": str(cache)}
+            "success_rate": float(state["success_rate"]),
+            "measure": str(state.get("measure", "online")), "cache": str(cache)}
     return state["agent"], info
 
 

@@ -31,6 +31,7 @@ from csar_torchrl.training.evaluate import HELDOUT_SEED_BASE, evaluate_policy
 
 __all__ = [
     "FrozenEvalHook",
+    "FrozenLevelMeasure",
     "cell_rim_radius",
     "evaluate_cells",
     "format_table",
@@ -201,6 +202,42 @@ def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_
         section.pop("seal", None)  # a training cup (e.g. the real one's) leaves the cell as it is
         section.pop("reward_map", None)  # the sim's privileged training signal, not an input
     return make_env(section, seed)
+
+
+class FrozenLevelMeasure:
+    """``measure(agent)``: the agent's frozen greedy success on held-out sim scenes, the
+    success a pre-training level is measured by (``pretrain.level_measure: frozen``).
+
+    The agent acts greedily with its online network (the one ``load_pretrained`` hands on)
+    on ``num_scenes x picks_per_scene`` picks of the ``object_set`` cell of ``cfg.env.sim``,
+    the same scenes at every call, from held-out seed stream ``seed_stream`` (1: a validation
+    stream, apart from the frozen evaluations' stream 0).
+
+    Args:
+        cfg: the pre-training config (its ``env.sim`` section).
+
+    Keyword Args:
+        object_set, num_scenes, picks_per_scene, seed_stream: the cell and its picks.
+    """
+
+    def __init__(self, cfg, *, object_set: str = "cubes", num_scenes: int = 10,
+                 picks_per_scene: int = 5, seed_stream: int = 1) -> None:
+        self.cfg, self.object_set = cfg, str(object_set)
+        self.num_scenes, self.picks_per_scene = int(num_scenes), int(picks_per_scene)
+        self.seed_stream = int(seed_stream)
+        self._env = None
+
+    def __call__(self, agent: Any) -> float:
+        if self._env is None:
+            self._env = make_eval_env(self.cfg, "sim", self.object_set)
+        return evaluate_policy(agent, self._env, num_scenes=self.num_scenes,
+                               picks_per_scene=self.picks_per_scene,
+                               seed_stream=self.seed_stream).success_rate
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+            self._env = None
 
 
 def cell_rim_radius(env) -> float:

@@ -80,6 +80,14 @@ pretrain:
   window: null            # picks the level is measured over (null: metrics.window, 20); one
                           # lucky 20-pick window can stop a pre-training early (docs/results.md)
   seed: 0                 # one pre-training shared by all seeds of a study
+  level_measure: online   # online: windowed success while exploring | frozen: greedy success
+                          # on held-out sim scenes (pretrain.frozen), what a level should mean
+  frozen:                 # the frozen level measurement (level_measure: frozen)
+    every: 10             # pre-training steps between two measurements
+    object_set: cubes
+    num_scenes: 10        # x picks_per_scene = picks per measurement
+    picks_per_scene: 5
+    seed_stream: 1        # held-out validation scenes (frozen_eval scores stream 0)
   agent:                  # agent overrides during pre-training
     replay_capacity: 1500
   env_sim:                # env.sim overrides during pre-training (other scenes than CSAR's)
