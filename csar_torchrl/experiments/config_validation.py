@@ -17,10 +17,10 @@ is the net's size and big enough for its trunks
 ``MAX_REPLAY_BYTES``.
 
 :data:`SCHEMAS` holds one schema per recipe (rules from
-:mod:`csar_torchrl.experiments.config_rules`)
-and :func:`validate_recipe_config` checks against it. Every key of a recipe's own
-``config.yaml`` must be in its schema (a test composes every recipe and preset): add a rule here
-with any new option.
+:mod:`csar_torchrl.experiments.config_rules`), :data:`EXAMPLE_SCHEMAS` one per sota-style
+example (``recipes/examples/``), and :func:`validate_recipe_config` checks against them. Every
+key of a recipe's or example's own ``config.yaml`` must be in its schema (tests compose every
+recipe, example and preset): add a rule here with any new option.
 
 Examples:
     >>> from omegaconf import OmegaConf
@@ -48,11 +48,12 @@ from csar_torchrl.experiments.config_rules import (
     ListOf,
     Rule,
     Str,
+    _is_number,
     _kind,
     validate_config,
 )
 
-__all__ = ["SCHEMAS", "ConfigError", "validate_recipe_config"]
+__all__ = ["EXAMPLE_SCHEMAS", "SCHEMAS", "ConfigError", "validate_recipe_config"]
 
 
 # ---------------------------------------------------------------------------- bounds
@@ -561,7 +562,137 @@ SCHEMAS = _Schemas({
         "logger.log_interval": Int(1, MAX_FRAMES), "eval.num_episodes": Int(1, 10_000),
     },
 })
+
+
+# ---------------------------------------------------------------------------- examples
+# The TorchRL sota-style examples (recipes/examples/<name>/<name>.py, config.yaml there). Their
+# ``env`` / ``net`` sections are SimUR5Env / SuctionNet keyword arguments like the recipes', less
+# the keys the example sets itself (:data:`_EXAMPLE_OWN_KEYS`).
+
+
+class _Device(Rule):
+    """A torch device string (``cpu``, ``cuda``, ``cuda:1``, ``mps``); ``null`` when allowed."""
+
+    def describe(self) -> str:
+        return "a torch device (cpu, cuda, cuda:0, mps, ...)"
+
+    def accepts(self, value: Any) -> bool:
+        import torch
+
+        if not isinstance(value, str):
+            return False
+        try:
+            torch.device(value)
+        except (RuntimeError, ValueError):
+            return False
+        return True
+
+    def problem(self, value: Any) -> str:
+        if not isinstance(value, str):
+            return f"must be {self.want()}, not {_kind(value)}"
+        return f"must be {self.want()}"
+
+
+#: section -> key -> what sets it in the examples (a value there would be passed twice)
+_EXAMPLE_OWN_KEYS = {
+    "env": {"seed": "the top-level seed (env k: seed + k)", "device": "the top-level device"},
+    "net": {"heightmap_size": "env.heightmap_size"},
+}
+
+
+def _example_common() -> dict[str, Any]:
+    """Keys both examples share (their ``config.yaml`` top level and sections)."""
+    return {
+        "seed": _seed(), "num_threads": Int(1, MAX_THREADS, doc="torch threads"),
+        "run_dir": Str(null=True), "progress": Bool(doc="tqdm progress bar"),
+        "device": _Device(null=True, doc="null: torchrl's get_available_device()"),
+        "env": Kwargs(rules={**_ENV_RULES, "reward": Choice("graded", "binary", "clearance")},
+                      target="csar_torchrl.envs.SimUR5Env"),
+        "net": Kwargs(rules=_NET_RULES, target="csar_torchrl.modules.SuctionNet"),
+        "collector.total_frames": _steps(doc="frames (picks) to collect"),
+        "collector.frames_per_batch": _steps(),
+        "collector.eps_start": Float(0, 1, doc="initial exploration rate"),
+        "collector.eps_end": Float(0, 1, doc="final exploration rate"),
+        "collector.annealing_frames": _steps(),
+        "buffer.buffer_size": Int(1, MAX_REPLAY_CAPACITY, doc="replay elements, all allocated"),
+        "buffer.batch_size": Int(1, MAX_BATCH_SIZE, doc="replayed elements per optimizer step"),
+        "optim.lr": Float(0, lo_open=True, doc="learning rate"),
+        "optim.momentum": Float(0, 1, hi_open=True),
+        "optim.max_grad_norm": Float(0, lo_open=True),
+        "loss.gamma": Float(0, 1, doc="discount factor"),
+        "loss.loss_function": Choice("smooth_l1", "l2", "l1"),
+        "loss.reward_scale": Float(0, lo_open=True),
+        "loss.hard_update_freq": _steps(),
+        "loss.num_updates": Int(1, 1_000, doc="optimizer steps per collected batch"),
+        "logger.backend": Choice("csv", "tensorboard", "wandb", null=True),
+        "logger.exp_name": Str(),
+        "logger.project_name": Str(null=True, doc="W&B project"),
+        "logger.group_name": Str(null=True, doc="W&B group"),
+        "logger.mode": Choice("online", "offline", "disabled", doc="W&B mode"),
+        "logger.log_interval": _steps(doc="frames between logs"),
+    }
+
+
+def _dqn_suction_schema() -> dict[str, Any]:
+    return {
+        **_example_common(),
+        "collector.init_random_frames": _steps(0),
+        "buffer.prioritized": Bool(),
+        "optim.optimizer": Choice("sgd", "adam"),
+        "logger.test_interval": _steps(doc="frames between greedy evaluations"),
+        "logger.num_test_episodes": Int(1, MAX_EVAL_SCENES),
+        "logger.success_window": _steps(doc="picks in the windowed training success"),
+    }
+
+
+def _csar_trainer_schema() -> dict[str, Any]:
+    from csar_torchrl.training.strategies import TOPOLOGIES
+
+    return {
+        **_example_common(),
+        "agents.num_agents": Int(1, MAX_NUM_SIM, doc="simulated UR5s, one agent each"),
+        "agents.parallel_envs": Bool(),
+        "consensus.topology": Choice(*TOPOLOGIES, doc="a Topology constructor"),
+        "consensus.order": Choice("cta", "atc"),
+        "consensus.every": _steps(doc="mix every k optimizer steps"),
+    }
+
+
+def _example_checks(cfg: Mapping[str, Any]) -> str | None:
+    """Both examples: no key the example sets itself, epsilon anneals down, the heightmap fits
+    the net, and every agent's replay fits in RAM."""
+    for section, keys in _EXAMPLE_OWN_KEYS.items():
+        for key, owner in keys.items():
+            if key in (cfg.get(section) or {}):
+                return (f"{section}.{key}: set by the example from {owner}; remove it "
+                        f"(~{section}.{key})")
+    collector = cfg.get("collector") or {}
+    start, end = collector.get("eps_start"), collector.get("eps_end")
+    if _is_number(start) and _is_number(end) and end > start:
+        return (f"collector.eps_end={end}: epsilon anneals from collector.eps_start={start} "
+                "down to it; set collector.eps_end <= collector.eps_start")
+    env, net = dict(cfg.get("env") or {}), dict(cfg.get("net") or {})
+    side = env.get("heightmap_size", 224)
+    bad = _net_fits(net, side, "env.heightmap_size")
+    if bad:
+        return bad
+    agents = (cfg.get("agents") or {}).get("num_agents", 1)
+    cap = (cfg.get("buffer") or {}).get("buffer_size")
+    nbytes = _replay_bytes({"replay_capacity": cap}, agents if isinstance(agents, int) else 1,
+                           side)
+    if nbytes > MAX_REPLAY_BYTES:
+        return (f"buffer.buffer_size={cap}: {agents} agent(s) x {cap} transitions at "
+                f"{side}x{side} need ~{nbytes / 2**30:.1f} GiB of RAM (limit "
+                f"{MAX_REPLAY_BYTES // 2**30} GiB); lower it or env.heightmap_size")
+    return None
+
+
+#: example name -> schema (recipes/examples/<name>/config.yaml); checked like the recipes'
+EXAMPLE_SCHEMAS = _Schemas({"dqn_suction": _dqn_suction_schema,
+                            "csar_trainer": _csar_trainer_schema})
 CHECKS: dict[str, tuple[Callable[[Mapping[str, Any]], str | None], ...]] = {
+    "dqn_suction": (_example_checks,),
+    "csar_trainer": (_example_checks,),
     "csar": (_csar_checks, _heightmap_checks, _replay_memory),
     "csar_distributed": (_heightmap_checks, _one_agent_checks("env.sim")),
     "pretrain_sim": (_one_agent_checks("env"),),
@@ -569,11 +700,17 @@ CHECKS: dict[str, tuple[Callable[[Mapping[str, Any]], str | None], ...]] = {
 
 
 def validate_recipe_config(recipe: str, cfg: Mapping[str, Any] | DictConfig) -> None:
-    """Validates ``cfg`` against the schema of ``recipe`` (``"csar"``, ``"pretrain_sim"``, ...).
+    """Validates ``cfg`` against the schema of ``recipe`` (``"csar"``, ``"pretrain_sim"``, ...)
+    or of a sota-style example (``"dqn_suction"``, ``"csar_trainer"``: :data:`EXAMPLE_SCHEMAS`).
 
     Raises:
         ConfigError: listing each unknown key / bad value with the valid range.
     """
-    if recipe not in SCHEMAS.names():
-        raise ValueError(f"no config schema for recipe {recipe!r}; known: {SCHEMAS.names()}.")
-    validate_config(cfg, SCHEMAS[recipe], checks=CHECKS.get(recipe, ()))
+    if recipe in SCHEMAS.names():
+        schema = SCHEMAS[recipe]
+    elif recipe in EXAMPLE_SCHEMAS.names():
+        schema = EXAMPLE_SCHEMAS[recipe]
+    else:
+        raise ValueError(f"no config schema for recipe {recipe!r}; known: "
+                         f"{SCHEMAS.names() + EXAMPLE_SCHEMAS.names()}.")
+    validate_config(cfg, schema, checks=CHECKS.get(recipe, ()))

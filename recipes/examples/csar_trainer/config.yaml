@@ -1,7 +1,15 @@
 # M suction agents + consensus in one TorchRL Trainer (recipes/examples/csar_trainer/).
+# `preset=smoke`: a few seconds (preset/smoke.yaml). Checked before any work (unknown keys,
+# types, ranges): csar_torchrl/experiments/config_validation.py, EXAMPLE_SCHEMAS.
+defaults:
+  - _self_
+  - preset: default
+
 seed: 0
+device: null                # null: torchrl's get_available_device() (cuda:0 if any, else cpu)
 num_threads: 1
 run_dir: null               # null: hydra's output folder (hydra.run.dir); else this folder
+progress: true              # tqdm progress bar (frames, ETA) on stderr
 
 agents:
   num_agents: 4             # one simulated UR5 each

@@ -1,22 +1,5 @@
-# Seconds: 2 agents on a 16x16 grid (used by tests/recipes/test_examples.py).
+# `--config-name config_smoke` is `preset=smoke` (preset/smoke.yaml), kept for old commands.
 defaults:
   - config
+  - override preset: smoke
   - _self_
-
-agents:
-  num_agents: 2
-env:
-  heightmap_size: 16
-  heightmap_resolution: 0.028
-  num_objects: 4
-  max_steps: 5
-net:
-  lite_width: 4
-collector:
-  total_frames: 12
-  frames_per_batch: 2
-  annealing_frames: 6
-buffer:
-  batch_size: 4
-logger:
-  log_interval: 4

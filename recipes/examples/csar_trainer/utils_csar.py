@@ -17,7 +17,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import ParallelEnv, SerialEnv
+from torchrl.envs import ParallelEnv, SerialEnv, TransformedEnv
 
 from csar_torchrl.atomic_io import atomic_write
 from csar_torchrl.consensus import ConsensusHook, ConsensusMixer, Topology
@@ -25,21 +25,57 @@ from csar_torchrl.envs import SimUR5Env
 from csar_torchrl.modules import SuctionNet, make_exploration_module, make_q_actor
 from csar_torchrl.objectives import make_dqn_loss, make_target_updater
 
-# logging, run folder and the l2 check are shared with the single-agent example
+# validation, device, logging, run folder and the l2 check are shared with the single-agent one
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "dqn_suction"))
-from utils_dqn import check_loss_scale, make_logger, run_folder  # noqa: E402
+from utils_dqn import (  # noqa: E402
+    check_loss_scale,
+    make_logger,
+    resolve_device,
+    run_folder,
+    validate_config,
+    with_episode_stats,
+)
 
-__all__ = ["check_loss_scale", "make_logger", "run_folder", "make_env", "make_agents",
-           "make_replay_buffer", "save_nets", "PerAgentPolicy", "MultiAgentDQNLoss"]
+__all__ = ["check_loss_scale", "make_logger", "resolve_device", "run_folder", "validate_config",
+           "make_env", "make_agents", "make_replay_buffer", "save_nets", "EpisodeStats",
+           "PerAgentPolicy", "MultiAgentDQNLoss"]
 
 
-def make_env(cfg: DictConfig):
-    """M simulated UR5s (agent k's env seeded ``seed + k``), batch ``[M]``."""
+def make_env(cfg: DictConfig, *, device: torch.device) -> TransformedEnv:
+    """M simulated UR5s on ``device`` (agent k's env seeded ``seed + k``), batch ``[M]``, with
+    episode reward and length (``RewardSum`` / ``StepCounter``)."""
     kwargs = OmegaConf.to_container(cfg.env, resolve=True)
-    fns = [functools.partial(SimUR5Env, **kwargs, seed=cfg.seed + k)
+    fns = [functools.partial(SimUR5Env, **kwargs, seed=cfg.seed + k, device=device)
            for k in range(cfg.agents.num_agents)]
     batched = ParallelEnv if cfg.agents.parallel_envs else SerialEnv
-    return batched(cfg.agents.num_agents, fns)
+    return with_episode_stats(batched(cfg.agents.num_agents, fns, device=device))
+
+
+class EpisodeStats:
+    """A Trainer log op: mean reward and length of the last ``window`` finished episodes.
+
+    A window, not this batch's episodes: the Trainer logs a key only every ``log_interval``
+    frames, so a batch in which episodes end is often not one it logs.
+
+    Keyword Args:
+        window: finished episodes (of all agents) the means are taken over.
+    """
+
+    def __init__(self, *, window: int = 10) -> None:
+        self.window = int(window)
+        self.rewards: list[float] = []
+        self.lengths: list[int] = []
+
+    def __call__(self, batch: TensorDictBase) -> dict[str, float]:
+        done = batch["next", "done"]
+        self.rewards = (self.rewards + batch["next", "episode_reward"][done].tolist())[
+            -self.window:]
+        self.lengths = (self.lengths + batch["next", "step_count"][done].tolist())[
+            -self.window:]
+        if not self.rewards:
+            return {}
+        return {"episode_reward": sum(self.rewards) / len(self.rewards),
+                "episode_length": sum(self.lengths) / len(self.lengths)}
 
 
 class PerAgentPolicy(TensorDictModuleBase):
@@ -75,21 +111,23 @@ class MultiAgentDQNLoss(nn.Module):
         return TensorDict(out, batch_size=[])
 
 
-def make_agents(cfg: DictConfig, env):
-    """Nets, greedy actors, the exploring per-agent policy, the mixer, losses, target updaters.
+def make_agents(cfg: DictConfig, env, *, device: torch.device):
+    """Nets (on ``device``), greedy actors, the exploring per-agent policy, the mixer, losses,
+    target updaters.
 
     The mixer is built before the losses, so each ``DQNLoss`` sees the mixer's tensors."""
     m = cfg.agents.num_agents
     spec = env.action_spec[0]  # Categorical(H*W) of one env
     h, w = env.observation_spec["depth_heightmap"].shape[-2:]
-    nets = [SuctionNet(**cfg.net, heightmap_size=(h, w)) for _ in range(m)]
+    nets = [SuctionNet(**cfg.net, heightmap_size=(h, w)).to(device) for _ in range(m)]
     topology = getattr(Topology, cfg.consensus.topology)(m)
     mixer = ConsensusMixer(nets, topology)
     hook = ConsensusHook(mixer, order=cfg.consensus.order, every=cfg.consensus.every)
     actors = [make_q_actor(net, action_spec=spec) for net in nets]
     egreedy = make_exploration_module(
         action_spec=env.action_spec, eps_init=cfg.collector.eps_start,
-        eps_end=cfg.collector.eps_end, annealing_num_steps=cfg.collector.annealing_frames)
+        eps_end=cfg.collector.eps_end, annealing_num_steps=cfg.collector.annealing_frames,
+    ).to(device)
     check_loss_scale(cfg.loss.loss_function, cfg.loss.reward_scale, 2000.0)
     losses = [make_dqn_loss(a, gamma=cfg.loss.gamma, loss_function=cfg.loss.loss_function)
               for a in actors]
@@ -98,9 +136,11 @@ def make_agents(cfg: DictConfig, env):
     return nets, actors, PerAgentPolicy(actors, egreedy), egreedy, mixer, hook, loss, updaters
 
 
-def make_replay_buffer(cfg: DictConfig) -> TensorDictReplayBuffer:
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer.buffer_size),
-                                  batch_size=cfg.buffer.batch_size)
+def make_replay_buffer(cfg: DictConfig, *, device: torch.device) -> TensorDictReplayBuffer:
+    """The shared replay on ``device``: one element is one step of all M agents."""
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.buffer.buffer_size, device=device),
+        batch_size=cfg.buffer.batch_size)
 
 
 def save_nets(path: Path, nets) -> Path:

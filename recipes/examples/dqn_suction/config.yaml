@@ -1,8 +1,16 @@
 # DQN on the simulated UR5 suction task (recipes/examples/dqn_suction/dqn_suction.py), in the
 # layout of TorchRL's sota-implementations/dqn. Override anything: `collector.total_frames=1000`.
+# `preset=smoke`: a few seconds (preset/smoke.yaml). Checked before any work (unknown keys,
+# types, ranges): csar_torchrl/experiments/config_validation.py, EXAMPLE_SCHEMAS.
+defaults:
+  - _self_
+  - preset: default
+
 seed: 0
+device: null                # null: torchrl's get_available_device() (cuda:0 if any, else cpu)
 num_threads: 1              # torch threads; 1 is fastest for the lite net on a shared CPU
 run_dir: null               # null: hydra's output folder (hydra.run.dir); else this folder
+progress: true              # tqdm progress bar (frames, ETA) on stderr
 
 env:                        # csar_torchrl.envs.SimUR5Env keyword arguments
   heightmap_size: 32

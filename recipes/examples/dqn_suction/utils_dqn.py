@@ -9,13 +9,24 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
+from torchrl._utils import get_available_device
 from torchrl.data import LazyTensorStorage, PrioritizedSampler, TensorDictReplayBuffer
-from torchrl.envs import ExplorationType, set_exploration_type
+from torchrl.envs import (
+    Compose,
+    EnvBase,
+    ExplorationType,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+    set_exploration_type,
+)
 from torchrl.record.loggers import Logger, get_logger
 
 from csar_torchrl.atomic_io import atomic_write
 from csar_torchrl.envs import SimUR5Env
+from csar_torchrl.experiments.config_validation import validate_recipe_config
 from csar_torchrl.modules import SuctionNet, make_exploration_module, make_q_actor
 from csar_torchrl.objectives import make_dqn_loss, make_target_updater
 
@@ -26,21 +37,53 @@ from csar_torchrl.objectives import make_dqn_loss, make_target_updater
 L2_MAX_SCALED_REWARD = 10.0
 
 
-def make_env(cfg: DictConfig, seed: int) -> SimUR5Env:
-    """The simulated UR5 (``cfg.env`` holds SimUR5Env keyword arguments)."""
-    return SimUR5Env(**OmegaConf.to_container(cfg.env, resolve=True), seed=seed, device="cpu")
+def validate_config(cfg: DictConfig, *, example: str = "dqn_suction") -> None:
+    """The recipes' check of every key, type and range (``EXAMPLE_SCHEMAS[example]``), before
+    any env is built.
+
+    Raises:
+        ConfigError: naming each unknown key (with the closest known one) and each bad value.
+    """
+    validate_recipe_config(example, cfg)
 
 
-def make_policies(cfg: DictConfig, env: SimUR5Env):
-    """``(greedy_actor, exploring_policy, egreedy_module)`` over one SuctionNet."""
-    net = SuctionNet(**cfg.net, heightmap_size=env.heightmap_shape)
+def resolve_device(cfg: DictConfig) -> torch.device:
+    """``cfg.device``, or TorchRL's ``get_available_device()`` when null (as sota's configs)."""
+    return torch.device(cfg.device) if cfg.device else get_available_device()
+
+
+def with_episode_stats(env: EnvBase) -> TransformedEnv:
+    """``env`` with ``RewardSum`` (``"episode_reward"``) and ``StepCounter`` (``"step_count"``)."""
+    return TransformedEnv(env, Compose(RewardSum(), StepCounter()))
+
+
+def make_env(cfg: DictConfig, *, seed: int, device: torch.device) -> TransformedEnv:
+    """The simulated UR5 (``cfg.env`` holds SimUR5Env keyword arguments) on ``device``, with
+    episode reward and length (:func:`with_episode_stats`)."""
+    env = SimUR5Env(**OmegaConf.to_container(cfg.env, resolve=True), seed=seed, device=device)
+    return with_episode_stats(env)
+
+
+def episode_stats(data: TensorDictBase, prefix: str = "train/") -> dict[str, float]:
+    """Mean ``episode_reward`` and ``episode_length`` of the episodes that end in ``data`` (the
+    ``RewardSum`` / ``StepCounter`` keys, read at ``("next", "done")``); ``{}`` when none does."""
+    done = data["next", "done"]
+    if not done.any():
+        return {}
+    return {f"{prefix}episode_reward": data["next", "episode_reward"][done].mean().item(),
+            f"{prefix}episode_length": data["next", "step_count"][done].float().mean().item()}
+
+
+def make_policies(cfg: DictConfig, env: EnvBase, *, device: torch.device):
+    """``(greedy_actor, exploring_policy, egreedy_module)`` over one SuctionNet on ``device``."""
+    net = SuctionNet(**cfg.net, heightmap_size=env.heightmap_shape).to(device)
     use_mask = bool(cfg.env.action_mask)
     actor = make_q_actor(net, action_spec=env.action_spec, use_action_mask=use_mask)
     egreedy = make_exploration_module(
         action_spec=env.action_spec, eps_init=cfg.collector.eps_start,
         eps_end=cfg.collector.eps_end, annealing_num_steps=cfg.collector.annealing_frames,
         use_action_mask=use_mask,
-    )
+    ).to(device)
     return actor, TensorDictSequential(actor, egreedy), egreedy
 
 
@@ -61,7 +104,7 @@ def check_loss_scale(loss_function: str, reward_scale: float, max_reward: float)
         )
 
 
-def make_loss(cfg: DictConfig, actor, env: SimUR5Env):
+def make_loss(cfg: DictConfig, actor, env: EnvBase):
     """TorchRL ``DQNLoss`` (TD0, delayed target) and its target updater."""
     check_loss_scale(cfg.loss.loss_function, cfg.loss.reward_scale, env.reward_fn(True, 0.0))
     loss = make_dqn_loss(actor, gamma=cfg.loss.gamma, loss_function=cfg.loss.loss_function)
@@ -69,11 +112,12 @@ def make_loss(cfg: DictConfig, actor, env: SimUR5Env):
     return loss, updater
 
 
-def make_replay_buffer(cfg: DictConfig) -> TensorDictReplayBuffer:
+def make_replay_buffer(cfg: DictConfig, *, device: torch.device) -> TensorDictReplayBuffer:
+    """The replay on ``device`` (TD-error priorities when ``cfg.buffer.prioritized``)."""
     sampler = (PrioritizedSampler(cfg.buffer.buffer_size, alpha=0.6, beta=0.4)
                if cfg.buffer.prioritized else None)
     return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(cfg.buffer.buffer_size, device="cpu"),
+        storage=LazyTensorStorage(cfg.buffer.buffer_size, device=device),
         sampler=sampler, batch_size=cfg.buffer.batch_size,
         priority_key="td_error",
     )
@@ -126,7 +170,7 @@ def run_folder(cfg: DictConfig) -> Path:
 
 
 @torch.no_grad()
-def evaluate(env: SimUR5Env, actor, num_episodes: int) -> dict[str, float]:
+def evaluate(env: EnvBase, actor, num_episodes: int) -> dict[str, float]:
     """Greedy episodes with ``env.rollout``: success rate and mean return."""
     actor.eval()
     successes, returns = [], []
