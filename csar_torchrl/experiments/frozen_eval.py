@@ -15,6 +15,7 @@ and reads no run folder or config):
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -46,6 +47,8 @@ __all__ = [
     "steps_to_frozen_threshold",
 ]
 
+
+logger = logging.getLogger(__name__)
 
 #: the run sub-folder where the frozen evaluation keeps each policy it scored
 POLICY_DIR = "policies"
@@ -416,6 +419,7 @@ class FrozenEvalHook:
         self.threshold = float(cfg.metrics.threshold) if "metrics" in cfg else 0.8
         self.history: dict[str, list[dict[str, Any]]] = {r: [] for r in self.robots}
         self._envs: dict[str, Any] = {}
+        self._absent: set[str] = set()
         old = self.run_dir / "frozen_eval.json"
         if old.is_file():  # a resumed run: keep the evaluations before the resume point
             import json
@@ -450,9 +454,12 @@ class FrozenEvalHook:
         scalars: dict[str, float] = {}
         try:
             for robot in self.robots:
-                if robot not in loop.names:
-                    raise ValueError(f"frozen_eval.robots has {robot!r}; this run has robots "
-                                     f"{loop.names}.")
+                if robot not in loop.names:  # e.g. sim0 in a sim_to_real run: nothing to score
+                    if robot not in self._absent:
+                        self._absent.add(robot)
+                        logger.info("frozen_eval.robots has %r; this run has robots %s: it is "
+                                    "not evaluated", robot, list(loop.names))
+                    continue
                 agent = loop.agents[loop.agent_of_env[loop.names.index(robot)]]
                 # the policy a user deploys: the averaged network where the agent keeps one
                 deployed = getattr(agent, "deployed_actor", lambda: None)()
