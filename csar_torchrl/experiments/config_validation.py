@@ -225,6 +225,7 @@ def _distributed_schema() -> dict[str, Any]:
         s.pop(key)
     s.update({
         "real_rank": Int(0, null=True), "real_host": Str(null=True), "device": Str(),
+        "launch.nproc": Int(1, null=True, doc="ranks started on 127.0.0.1 by this command"),
         "dist.backend": Choice("auto", "gloo", "nccl"),
         "dist.timeout_s": Float(0, lo_open=True), "dist.init_timeout_s": Float(0, lo_open=True),
         "dist.master_addr": Str(null=True), "dist.master_port": Int(1, 65535, null=True),

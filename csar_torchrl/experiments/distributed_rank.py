@@ -49,7 +49,7 @@ __all__ = ["DegradableMixer", "RankCollectives", "RankContext", "rank_names"]
 
 _RUN_MARKER = "dist_run.json"
 # keys that may differ on resume: the single-process ones and how the job is wired
-_OPERATIONAL = (*RESUME_OPERATIONAL, "dist", "real_host", "log_every")
+_OPERATIONAL = (*RESUME_OPERATIONAL, "dist", "launch", "real_host", "log_every")
 
 
 def rank_names(world_size: int, real_rank: int | None) -> list[str]:
@@ -92,9 +92,10 @@ class RankContext:
             self.world_size = int(env["WORLD_SIZE"])
         except KeyError as err:
             raise ValueError(
-                f"{err.args[0]} is not set. Fix: launch with torchrun (torchrun "
-                "--nproc-per-node=M recipes/csar_distributed.py), or set RANK, WORLD_SIZE, "
-                "MASTER_ADDR and MASTER_PORT for each process."
+                f"{err.args[0]} is not set. Fix: on one machine start M ranks with "
+                "`python recipes/csar_distributed.py launch.nproc=M`; across machines use "
+                "torchrun (docs/distributed.md), or set RANK, WORLD_SIZE, MASTER_ADDR and "
+                "MASTER_PORT for each process."
             ) from None
         self.local_rank = int(env.get("LOCAL_RANK", self.rank))
         self.attempt = int(env.get("TORCHELASTIC_RESTART_COUNT", "0"))

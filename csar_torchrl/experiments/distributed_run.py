@@ -14,7 +14,7 @@ of its own ranks under the same name)::
     <run_dir>/dist_run.json           world size, robot of each rank (rank 0)
     <run_dir>/config.yaml             the resolved config (rank 0)
     <run_dir>/metrics.json            summary of all robots, gathered by rank 0 at the end
-    <run_dir>/plots/success.png       windowed success of every robot (rank 0)
+    <run_dir>/plots/success.png       windowed success, loss, epsilon of every robot (rank 0)
     <run_dir>/rank<r>/logs/           rank r's TorchRL logger (CSV: logs/csv/scalars/<robot>/...)
     <run_dir>/rank<r>/train.log       rank r's events (start, resume step, checkpoints, faults)
     <run_dir>/rank<r>/checkpoints/    rank r's atomic checkpoints (RunCheckpointer, one agent)
@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import copy
 import logging
+import math
 import os
 import sys
 import time
@@ -67,6 +68,7 @@ from csar_torchrl.experiments.plotting import plot_run
 from csar_torchrl.experiments.run_checkpoint import RunCheckpointer
 from csar_torchrl.experiments.run_dir import write_json
 from csar_torchrl.experiments.run_logger import RunLogger
+from csar_torchrl.modules import resolve_precision
 from csar_torchrl.training.checkpoint import save_checkpoint
 from csar_torchrl.training.csar import CSARLoop, derive_seed
 from csar_torchrl.training.metrics import SuccessTracker, windowed_success
@@ -206,9 +208,14 @@ class DistributedCSARRun(RankCollectives):
         fh = logging.FileHandler(self.rank_dir / "train.log")
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         self.log.addHandler(fh)
-        self.log.info("start: attempt %d, rank %d/%d drives %s, backend %s, device %s, run %s",
-                      ctx.attempt, ctx.rank, ctx.world_size, self.name, self.backend,
-                      self.device, self.run_dir)
+        # precision "auto" resolved once per rank and reported in its start line
+        real_overrides = _plain(cfg.get("real_agent") or {}) if self.name == "real" else {}
+        asked = {**_plain(cfg.agent), **real_overrides}.get("precision", "auto")
+        precision = resolve_precision(str(asked), self.device, log=False)
+        self.log.info("start: attempt %d, rank %d/%d drives %s, backend %s, device %s, "
+                      "precision %s%s, run %s", ctx.attempt, ctx.rank, ctx.world_size,
+                      self.name, self.backend, self.device, precision,
+                      " (auto)" if asked == "auto" else "", self.run_dir)
         self.checkpointer = RunCheckpointer(self.rank_dir / "checkpoints",
                                             keep=int(cfg.checkpoint.keep))
         self._check_real_host()
@@ -221,9 +228,8 @@ class DistributedCSARRun(RankCollectives):
         env_cfg = cfg.env.real if self.name == "real" else cfg.env.sim
         factory = partial(make_env, env_cfg)
         env = factory(derive_seed(seed, 0, start))
-        real_overrides = _plain(cfg.get("real_agent") or {}) if self.name == "real" else {}
-        agent = build_agents(cfg, env.action_spec, 1,
-                             agent_overrides={**real_overrides, "device": str(self.device)})[0]
+        agent = build_agents(cfg, env.action_spec, 1, agent_overrides={
+            **real_overrides, "device": str(self.device), "precision": precision})[0]
         if init_state is not None:
             load_pretrained(agent, init_state)
         topology = make_topology(cfg.consensus.topology, ctx.world_size,
@@ -282,6 +288,9 @@ class DistributedCSARRun(RankCollectives):
             "steps_to_threshold": tracker.steps_to_threshold(self.name),
             "param_checksum": param_checksum(agent.net), "num_mixes": loop.num_mixes,
             "resumed_from": start, "attempt": ctx.attempt, "wall_time_s": time.time() - t0,
+            # per step, for the run's plot (null: no update that step)
+            **{k: [v if math.isfinite(v) else None for v in runner.curves.get(
+                self.name, {}).get(k, [])] for k in ("loss", "epsilon")},
         }
         write_json(self.rank_dir / "metrics.json", mine)
         everyone = self._gather_json("gathering the summaries", mine)
@@ -310,7 +319,9 @@ class DistributedCSARRun(RankCollectives):
             summary["plot"] = str(plot_run(
                 curves, self.run_dir / "plots" / "success.png", threshold=threshold,
                 title=f"distributed CSAR, {ctx.world_size} ranks, seed {cfg.seed}",
-                highlight=summary["main"]))
+                highlight=summary["main"], window=window,
+                loss={e["robot"]: e["loss"] for e in everyone},
+                epsilon={e["robot"]: e["epsilon"] for e in everyone}))
             write_json(self.run_dir / "metrics.json", summary)
         self.log.info("done: %d steps (resumed from %d), final success rate %.2f", total, start,
                       tracker.rate(self.name))

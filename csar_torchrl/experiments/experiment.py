@@ -220,8 +220,12 @@ def train(
     real_overrides = _plain(cfg.get("real_agent") or {})
     drives = [{n for n, a in zip(layout.names, layout.agent_of_env, strict=True) if a == i}
               for i in range(layout.num_agents)]
+    # precision "auto" is resolved (and logged) once per run, not once per agent
+    shared = {**_plain(cfg.agent), **(agent_overrides or {})}
+    shared = {**(agent_overrides or {}), "precision": resolve_precision(
+        str(shared.get("precision", "auto")), shared.get("device", "cpu"))}
     agents = [build_agents(cfg, envs[0].action_spec, 1, agent_overrides={
-        **(agent_overrides or {}), **(real_overrides if robots == {"real"} else {})})[0]
+        **shared, **(real_overrides if robots == {"real"} else {})})[0]
         for robots in drives]
     if init_state is not None:
         for agent in agents:
@@ -276,7 +280,10 @@ def train(
     curves = {n: tracker.curve(n).tolist() for n in layout.names}
     plot = plot_run(curves, run_dir / "plots" / "success.png", threshold=threshold,
                     title=f"{strategy}, {len(sims)} sim, seed {seed}",
-                    highlight=layout.main)
+                    highlight=layout.main, window=window,
+                    loss={n: c["loss"] for n, c in runner.curves.items()},
+                    epsilon={n: c["epsilon"] for n, c in runner.curves.items()},
+                    frozen=getattr(eval_hook, "history", None))  # a FrozenEvalHook's
     summary = {
         "strategy": strategy,
         "num_sim": len(sims),
@@ -315,7 +322,8 @@ def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
         agent.pop("dense_reward_weight", None)
     # the resolved compute precision is part of the pre-training; fp32 (what "auto" resolves to
     # on hardware without native bf16) keeps the cache keys written before agent.precision
-    if resolve_precision(agent.pop("precision", "fp32"), cfg.get("device", "cpu")) == "bf16":
+    if resolve_precision(agent.pop("precision", "fp32"), cfg.get("device", "cpu"),
+                         log=False) == "bf16":
         agent["precision"] = "bf16"
     net = _plain(cfg.net)
     if not net.get("refine_width", 0):  # off: the caches from before the option

@@ -32,6 +32,7 @@ from csar_torchrl.training.evaluate import HELDOUT_SEED_BASE, evaluate_policy
 __all__ = [
     "FrozenEvalHook",
     "cell_rim_radius",
+    "eval_table_figure",
     "evaluate_cells",
     "format_table",
     "load_final_agent_state",
@@ -402,33 +403,54 @@ def make_eval_hook(cfg, run_dir: str | os.PathLike) -> FrozenEvalHook | None:
         seed_stream=int(fe.get("seed_stream", 0)))
 
 
-def plot_eval_table(table: Mapping[str, Mapping[str, Mapping[str, Any]]],
-                    path: str | os.PathLike, *, threshold: float = 0.8) -> Path:
-    """Grouped bars of :func:`evaluate_cells`' results (one group per cell) with Wilson bars."""
-    import matplotlib
+def eval_table_figure(table: Mapping[str, Mapping[str, Mapping[str, Any]]], *,
+                      threshold: float = 0.8):
+    """The figure of :func:`plot_eval_table`: grouped bars, one group per cell, Wilson 95 % bars.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Every bar carries a marker at its rate and the rate written above it, so a rate of 0 (a
+    bar of no height) still shows; the legend (one entry per policy) sits under the axes.
 
+    Examples:
+        >>> fig = eval_table_figure({"csar": {"real/cubes": {"success": 0.0,
+        ...                                                  "wilson95": [0.0, 0.2]}}})
+        >>> fig.axes[0].get_legend().get_texts()[0].get_fontsize() >= 9
+        True
+    """
+    from csar_torchrl.experiments.plotting import LEGEND_FONTSIZE, _pyplot
+
+    plt = _pyplot()
     cells = list(dict.fromkeys(c for row in table.values() for c in row))
     names = list(table)
-    fig, ax = plt.subplots(figsize=(max(8, 1.6 * len(cells)), 4.4), dpi=110)
+    fig, ax = plt.subplots(figsize=(max(8, 1.6 * len(cells)), 4.8), dpi=110)
     width = 0.8 / max(len(names), 1)
     for k, name in enumerate(names):
         rate = np.array([table[name].get(c, {}).get("success", np.nan) for c in cells])
         ci = np.array([table[name].get(c, {}).get("wilson95", [np.nan, np.nan]) for c in cells])
         x = np.arange(len(cells)) + (k - (len(names) - 1) / 2) * width
-        ax.bar(x, rate, width, yerr=[rate - ci[:, 0], ci[:, 1] - rate], capsize=2, label=name)
+        ax.bar(x, rate, width, yerr=[rate - ci[:, 0], ci[:, 1] - rate], capsize=2,
+                      label=name, color=f"C{k % 10}", edgecolor="k", lw=0.5)
+        ax.plot(x, rate, ls="none", marker="o", ms=6, mfc=f"C{k % 10}", mec="k", mew=0.8,
+                zorder=4)  # a bar of height 0 still shows (coloured as its policy)
+        for xi, r, hi in zip(x, rate, ci[:, 1], strict=True):
+            if np.isfinite(r):
+                ax.text(xi, (hi if np.isfinite(hi) else r) + 0.015, f"{r:.2f}", ha="center",
+                        va="bottom", fontsize=7 if len(names) > 4 else 8, rotation=90)
     ax.axhline(threshold, color="k", ls="--", lw=0.8)
+    ax.axhline(0.0, color="k", lw=0.6)
     ax.set_xticks(np.arange(len(cells)), cells)
-    ax.set(ylabel="frozen greedy success (Wilson 95 %)", ylim=(0, 1.05))
-    ax.legend(fontsize=6, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.1))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    ax.set(ylabel="frozen greedy success (Wilson 95 %)", ylim=(-0.04, 1.18))
+    ax.legend(fontsize=LEGEND_FONTSIZE, ncol=min(len(names), 4), loc="upper center",
+              bbox_to_anchor=(0.5, -0.1), frameon=False)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return fig
+
+
+def plot_eval_table(table: Mapping[str, Mapping[str, Mapping[str, Any]]],
+                    path: str | os.PathLike, *, threshold: float = 0.8) -> Path:
+    """Grouped bars of :func:`evaluate_cells`' results as a PNG (:func:`eval_table_figure`)."""
+    from csar_torchrl.experiments.plotting import _save
+
+    return _save(eval_table_figure(table, threshold=threshold), path)
 
 
 def _plot_frozen_vs_online(history, curves, path: Path, *, threshold: float) -> Path:
@@ -451,7 +473,7 @@ def _plot_frozen_vs_online(history, curves, path: Path, *, threshold: float) -> 
                         capsize=3, label=f"frozen greedy {cell}")
         ax.axhline(threshold, color="k", ls="--", lw=0.8)
         ax.set(title=robot, xlabel="training step", ylabel="suction success", ylim=(-0.02, 1.02))
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=9, loc="best")
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path)

@@ -1,4 +1,4 @@
-"""PNG plots of suction success against training step (the paper's Fig. 4-6 style)."""
+"""PNG plots of a run (success, loss, epsilon, frozen evaluation) and of studies (Fig. 4-6)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_bars", "plot_run", "plot_seed_curves"]
+__all__ = ["LEGEND_FONTSIZE", "plot_bars", "plot_run", "plot_seed_curves", "run_figure"]
 
 
 def _pyplot():
@@ -20,6 +20,162 @@ def _pyplot():
     return plt
 
 
+LEGEND_FONTSIZE = 9
+_STYLES = ("-", "--", "-.", ":")
+
+
+def _robot_styles(names: Sequence[str], highlight: str | None) -> dict[str, dict]:
+    """One colour and linestyle per robot, the same in every panel; ``highlight`` drawn wide
+    and light *under* the others, so that it never hides them."""
+    styles = {}
+    for k, name in enumerate(names):
+        if name == highlight:
+            styles[name] = {"color": "k", "ls": "-", "lw": 3.2, "alpha": 0.35, "zorder": 2}
+        else:
+            styles[name] = {"color": f"C{k % 10}", "ls": _STYLES[k % len(_STYLES)], "lw": 1.5,
+                            "alpha": 0.95, "zorder": 3}
+    return styles
+
+
+def _running_mean(y: np.ndarray, window: int) -> np.ndarray:
+    """Mean of the finite values of the last ``window`` steps (NaN before the first one)."""
+    out = np.full(y.shape, np.nan)
+    for i in range(y.size):
+        seg = y[max(0, i - window + 1): i + 1]
+        seg = seg[np.isfinite(seg)]
+        if seg.size:
+            out[i] = seg.mean()
+    return out
+
+
+def _steps(y: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    y = np.asarray([np.nan if v is None else v for v in y], dtype=float)
+    return np.arange(1, y.size + 1), y
+
+
+def run_figure(
+    curves: Mapping[str, Sequence[float]],
+    *,
+    loss: Mapping[str, Sequence[float | None]] | None = None,
+    epsilon: Mapping[str, Sequence[float | None]] | None = None,
+    frozen: Mapping[str, Sequence[Mapping]] | None = None,
+    threshold: float | None = 0.8,
+    window: int = 20,
+    title: str = "",
+    highlight: str | None = "real",
+):
+    """The figure of :func:`plot_run`: one panel per quantity, stacked over the training step.
+
+    Panels (each only when given): windowed success per robot; TD loss per robot (mean over
+    the last ``window`` steps); exploration epsilon; frozen greedy success per evaluated robot
+    and cell with its Wilson 95 % interval. Every robot keeps its colour and linestyle in every
+    panel; ``highlight`` is drawn wide and light under the others, so no line hides another.
+
+    Args:
+        curves: robot name -> windowed success per step.
+
+    Keyword Args:
+        loss: robot name -> TD loss per step (``None`` / NaN: no update that step).
+        epsilon: robot name -> exploration rate per step (curves equal for every robot are
+            drawn once, as "all robots").
+        frozen: robot name -> frozen evaluations ``[{"step": s, "cells": {cell: {"success": p,
+            "wilson95": [lo, hi]}}}]`` (a ``FrozenEvalHook``'s history).
+        threshold: horizontal dashed line in the success panels, ``None`` for none.
+        window: steps of the loss's running mean.
+        title: figure title.
+        highlight: the main robot (the real one).
+
+    Returns:
+        A matplotlib ``Figure`` (Agg backend); its axes are labelled by their y-labels.
+
+    Examples:
+        >>> fig = run_figure({"real": [0.0, 0.5], "sim0": [0.5, 1.0]},
+        ...                  loss={"real": [None, 0.2], "sim0": [0.3, 0.1]},
+        ...                  epsilon={"real": [0.5, 0.4], "sim0": [0.5, 0.4]})
+        >>> [ax.get_ylabel() for ax in fig.axes]
+        ['windowed success', 'TD loss (running mean)', 'epsilon']
+    """
+    plt = _pyplot()
+    names = list(curves)
+    styles = _robot_styles(names, highlight)
+    frozen = {r: h for r, h in (frozen or {}).items() if h}
+    panels = ["success"] + (["loss"] if loss else []) + (["epsilon"] if epsilon else []) \
+        + (["frozen"] if frozen else [])
+    heights = {"success": 3.0, "loss": 2.2, "epsilon": 1.6, "frozen": 2.6}
+    fig, axes = plt.subplots(len(panels), 1, sharex=True, dpi=110, squeeze=False,
+                             figsize=(8.2, 0.6 + sum(heights[p] for p in panels)),
+                             gridspec_kw={"height_ratios": [heights[p] for p in panels]})
+    ax_of = dict(zip(panels, axes[:, 0], strict=True))
+
+    def legend(ax, **kw):
+        ax.legend(fontsize=LEGEND_FONTSIZE, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  borderaxespad=0.0, frameon=False, **kw)
+
+    ax = ax_of["success"]
+    for name in names:
+        ax.plot(*_steps(curves[name]), label=name, **styles[name])
+    ax.set_ylabel("windowed success")
+    ax.set_ylim(-0.03, 1.03)
+    legend(ax, title="robot", title_fontsize=LEGEND_FONTSIZE)
+    if loss:
+        ax = ax_of["loss"]
+        for name in names:
+            if name in loss:
+                x, y = _steps(loss[name])
+                ax.plot(x, _running_mean(y, max(int(window), 1)), **styles[name])
+        ax.set_ylabel("TD loss (running mean)")
+        ax.text(0.01, 0.95, f"mean over the last {int(window)} steps", transform=ax.transAxes,
+                va="top", fontsize=LEGEND_FONTSIZE, color="0.35")
+    if epsilon:
+        ax = ax_of["epsilon"]
+        eps = {n: _steps(epsilon[n])[1] for n in names if n in epsilon}
+        first = next(iter(eps.values()))
+        if all(v.shape == first.shape and np.allclose(v, first, equal_nan=True)
+               for v in eps.values()):
+            ax.plot(np.arange(1, first.size + 1), first, color="k", lw=1.5, label="all robots")
+            legend(ax)
+        else:
+            for name, y in eps.items():
+                ax.plot(np.arange(1, y.size + 1), y, **styles[name])
+        ax.set_ylabel("epsilon")
+        ax.set_ylim(bottom=0.0)
+    if frozen:
+        ax = ax_of["frozen"]
+        k = 0
+        for robot, hist in frozen.items():
+            for cell in dict.fromkeys(c for e in hist for c in e["cells"]):
+                pts = [e for e in hist if cell in e["cells"]]
+                x = np.array([e["step"] for e in pts], dtype=float)
+                rate = np.array([e["cells"][cell]["success"] for e in pts], dtype=float)
+                ci = np.array([e["cells"][cell]["wilson95"] for e in pts], dtype=float)
+                color, marker = f"C{k % 10}", "osD^v"[k % 5]
+                ax.fill_between(x, ci[:, 0], ci[:, 1], color=color, alpha=0.15, lw=0)
+                ax.errorbar(x, rate, yerr=[rate - ci[:, 0], ci[:, 1] - rate], color=color,
+                            marker=marker, ms=4, capsize=3, lw=1.3, label=f"{robot} on {cell}")
+                k += 1
+        ax.set_ylabel("frozen greedy success")
+        ax.set_ylim(-0.03, 1.03)
+        legend(ax, title="Wilson 95 %", title_fontsize=LEGEND_FONTSIZE)
+    for name, ax in ax_of.items():
+        if threshold is not None and name in ("success", "frozen"):
+            ax.axhline(threshold, color="k", ls="--", lw=0.8, zorder=1)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("training step")
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    return fig
+
+
+def _save(fig, path: str | os.PathLike) -> Path:
+    plt = _pyplot()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
 def plot_run(
     curves: Mapping[str, Sequence[float]],
     path: str | os.PathLike,
@@ -27,8 +183,12 @@ def plot_run(
     threshold: float | None = 0.8,
     title: str = "",
     highlight: str = "real",
+    loss: Mapping[str, Sequence[float | None]] | None = None,
+    epsilon: Mapping[str, Sequence[float | None]] | None = None,
+    frozen: Mapping[str, Sequence[Mapping]] | None = None,
+    window: int = 20,
 ) -> Path:
-    """One run: windowed success of every robot against its step.
+    """One run as a PNG: the panels of :func:`run_figure` (success, loss, epsilon, frozen).
 
     Args:
         curves: robot name -> windowed success per step.
@@ -37,7 +197,8 @@ def plot_run(
     Keyword Args:
         threshold: horizontal dashed line (the 80 % level), ``None`` for none.
         title: figure title.
-        highlight: robot drawn thick (the real one).
+        highlight: the main robot (the real one), drawn under the others.
+        loss, epsilon, frozen, window: as in :func:`run_figure`.
 
     Examples:
         >>> import tempfile
@@ -45,31 +206,9 @@ def plot_run(
         >>> p.stat().st_size > 0
         True
     """
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
-    for name, y in curves.items():
-        y = np.asarray(y, dtype=float)
-        ax.plot(
-            np.arange(1, y.size + 1),
-            y,
-            label=name,
-            lw=2.4 if name == highlight else 1.0,
-            alpha=1.0 if name == highlight else 0.7,
-        )
-    if threshold is not None:
-        ax.axhline(threshold, color="k", ls="--", lw=0.8)
-    ax.set_xlabel("training step")
-    ax.set_ylabel("suction success (windowed)")
-    ax.set_ylim(-0.02, 1.02)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
-    ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(run_figure(curves, loss=loss, epsilon=epsilon, frozen=frozen,
+                            threshold=threshold, window=window, title=title,
+                            highlight=highlight), path)
 
 
 def plot_seed_curves(
@@ -109,7 +248,7 @@ def plot_seed_curves(
     ax.set_ylabel(ylabel)
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=LEGEND_FONTSIZE, loc="best")
     ax.set_title(title + "  (mean, +-1 std, min-max over seeds)", fontsize=9)
     fig.tight_layout()
     path = Path(path)

@@ -87,10 +87,13 @@ def bf16_support(device: str | torch.device = "cpu") -> tuple[bool, str]:
     return False, f"no bf16 check for device type {device.type!r}"
 
 
-def resolve_precision(precision: str, device: str | torch.device = "cpu") -> str:
+def resolve_precision(precision: str, device: str | torch.device = "cpu", *,
+                      log: bool = True) -> str:
     """``"fp32"`` or ``"bf16"`` for a requested precision; ``"auto"`` asks :func:`bf16_support`.
 
-    ``"auto"`` logs (INFO, logger ``csar_torchrl.modules.precision``) which one it picked and why.
+    ``"auto"`` logs (INFO, logger ``csar_torchrl.modules.precision``) which one it picked and why,
+    unless ``log=False``. A run resolves it once and hands the result to its agents, so the line
+    appears once per run.
 
     Raises:
         ValueError: ``precision`` is not one of :data:`PRECISIONS`.
@@ -111,7 +114,8 @@ def resolve_precision(precision: str, device: str | torch.device = "cpu") -> str
         return precision
     native, reason = bf16_support(device)
     picked = "bf16" if native else "fp32"
-    _log.info("precision='auto' on %s: %s -> %s", torch.device(device), reason, picked)
+    if log:
+        _log.info("precision='auto' on %s: %s -> %s", torch.device(device), reason, picked)
     return picked
 
 

@@ -96,6 +96,11 @@ class Runner:
         extra_state: returns entries added to every checkpoint (e.g. levels reached).
         on_checkpoint: called with the step after each checkpoint is written.
 
+    Attributes:
+        curves: robot -> ``{"loss": [...], "epsilon": [...]}``, one value per step from step 1
+            (NaN: no update; kept in checkpoints, so a resumed run has the whole curves), for
+            the run's plot.
+
     Examples:
         >>> r = Runner.__new__(Runner)
         >>> r.ops = {d: [] for d in DESTINATIONS}
@@ -132,6 +137,7 @@ class Runner:
         self.extra_state, self.on_checkpoint = extra_state, on_checkpoint
         self.ops: dict[str, list[Op]] = {d: [] for d in DESTINATIONS}
         self.step = 0
+        self.curves: dict[str, dict[str, list[float]]] = {}
 
     def register_op(self, dest: str, op: Op) -> None:
         """Adds ``op`` (called as ``op(step=, out=, runner=)``) at ``dest``."""
@@ -145,7 +151,18 @@ class Runner:
         self.tracker.load_state_dict(state["tracker"])
         if self.mixer is not None:
             self.mixer.load_state_dict(state["mixer"])
+        # checkpoints from before the curves were kept: the curves start NaN-padded
+        self.curves = {n: {k: list(v) for k, v in c.items()}
+                       for n, c in state.get("curves", {}).items()}
         return state["rng"]
+
+    def _record(self, step: int, out: Mapping[str, Any]) -> None:
+        for name, o in out.items():
+            for key in ("loss", "epsilon"):
+                seq = self.curves.setdefault(name, {}).setdefault(key, [])
+                del seq[step - 1:]
+                seq.extend([float("nan")] * (step - 1 - len(seq)))
+                seq.append(float(o[key]))
 
     def _checkpoint(self, step: int) -> None:
         if self.reset_envs != "none":  # replayable env state at the boundary (module doc)
@@ -153,6 +170,7 @@ class Runner:
         self.checkpointer.save(step, {
             "loop": self.loop.state_dict(), "tracker": self.tracker.state_dict(),
             "mixer": self.mixer.state_dict() if self.mixer is not None else {},
+            "curves": self.curves,
             **dict(self.extra_state() if self.extra_state is not None else {}),
             "rng": capture_rng_state()}, self.agents)
         if self.on_checkpoint is not None:
@@ -176,6 +194,7 @@ class Runner:
             for op in self.ops["pre_step"]:
                 op(step=step, out=None, runner=self)
             out = self.loop.step()  # one CSAR iteration (Algorithm 1)
+            self._record(step, out)
             scalars: dict[str, float] = {}
             for name, o in out.items():
                 self.tracker.update(name, o["success"] > 0.5)

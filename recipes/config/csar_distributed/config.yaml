@@ -1,6 +1,6 @@
-# Distributed CSAR: one agent + one robot per process (torchrun), consensus over torch.distributed.
-# Launch: torchrun --nproc-per-node=M --master-addr=127.0.0.1 recipes/csar_distributed.py
-# M = number of agents (ranks). Sizes are the CPU defaults (lite net, 64x64 heightmaps).
+# Distributed CSAR: one agent + one robot per process, consensus over torch.distributed.
+# One machine: python recipes/csar_distributed.py launch.nproc=M (ranks on 127.0.0.1 only);
+# several: torchrun per node (docs/distributed.md). M = number of agents (ranks). Sizes are the CPU defaults (lite net, 64x64 heightmaps).
 defaults:
   - _self_
   - preset: default
@@ -12,6 +12,10 @@ total_steps: 270          # T, CSAR iterations (paper: 270 real-robot steps)
 real_rank: 0              # rank driving env.real (the process on the robot's PC); null: all sim
 real_host: null           # hostname of the robot's PC: refuse to start if real_rank runs elsewhere
 device: auto              # auto: cuda:LOCAL_RANK when CUDA is available, else cpu
+
+launch:
+  nproc: null             # M: this command starts M ranks on 127.0.0.1 (store bound to loopback)
+                          # and waits for them; null: this process is one rank (torchrun, by hand)
 
 dist:
   backend: auto           # auto: nccl on cuda, gloo on cpu | gloo | nccl
