@@ -11,8 +11,11 @@ writes ``<name>.json`` (every run + per-variant aggregates + the machine), ``<na
 row per run) and ``<name>.png`` (windowed success of the main robot: mean, +-1 std, min-max
 over seeds) into ``--out`` (default: the first folder), then prints the table. With frozen
 evaluations the headline column is the real steps until the frozen greedy policy reaches 80 %,
-per evaluated cell, beside the online windowed one. Failed or unfinished runs are listed in the
-JSON's ``errors`` and on stderr (exit status 1 with ``--strict``).
+per evaluated cell, beside the online windowed one, and every variant is contrasted with the
+reference (``--reference``, default the first variant) over the seeds both ran: the paired
+difference of frozen steps to 80 % and AUC on real cubes and of final success on real novel
+shapes, with its mean, 95 % t interval and exact sign-flip p-value. Failed or unfinished runs
+are listed in the JSON's ``errors`` and on stderr (exit status 1 with ``--strict``).
 """
 
 from __future__ import annotations
@@ -32,11 +35,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--title", default="", help="plot title (default: the name)")
     p.add_argument("--by", nargs="+", default=None, metavar="KEY",
                    help="config keys that make a variant (default: the swept keys)")
+    p.add_argument("--reference", default=None, metavar="VARIANT",
+                   help="the variant the others are contrasted with, paired by seed "
+                        "(default: the first)")
     p.add_argument("--markdown", action="store_true", help="print a Markdown table")
     p.add_argument("--strict", action="store_true", help="exit 1 if a run has no metrics.json")
     args = p.parse_args(argv)
     results = study_report(args.dirs, name=args.name, out_dir=args.out, title=args.title,
-                           by=args.by)
+                           by=args.by, reference=args.reference)
     print(format_study(results, markdown=args.markdown))
     for err in results["errors"]:
         print(f"{err['run_dir']} ({err['variant']}, seed {err['seed']}): {err['error']}",

@@ -75,12 +75,17 @@ class StudyReport(Callback):
     Keyword Args:
         name: file stem of the results (``<sweep dir>/<name>.{json,csv,png}``).
         title: plot title.
+        reference: the variant the others are contrasted with, paired by seed (default: the
+            first variant).
     """
 
-    def __init__(self, *, name: str = "study", title: str = "") -> None:
+    def __init__(self, *, name: str = "study", title: str = "",
+                 reference: str | None = None) -> None:
         self.name, self.title = str(name), str(title)
+        self.reference = None if reference is None else str(reference)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         """Reports the sweep folder ``config.hydra.sweep.dir``."""
-        results = study_report([config.hydra.sweep.dir], name=self.name, title=self.title)
+        results = study_report([config.hydra.sweep.dir], name=self.name, title=self.title,
+                               reference=self.reference)
         print(format_study(results), flush=True)

@@ -160,6 +160,8 @@ def _frozen(run_dir: Path, summary: Mapping[str, Any]) -> dict[str, Any] | None:
             "steps_to_threshold": {c: steps_to_frozen_threshold(hist, c, threshold=threshold)
                                    for c in cells},
             "final_success": {c: hist[-1]["cells"][c]["success"] for c in cells},
+            "auc": dict((data.get("auc") or {}).get(summary["main"]) or {}),
+            "start": dict((data.get("start") or {}).get(summary["main"]) or {}),
             "steps": [int(e["step"]) for e in hist]}
 
 
@@ -295,6 +297,62 @@ def aggregate_runs(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str,
     return out
 
 
+#: the per-seed quantities a contrast compares: name -> f(run summary with "frozen", cell)
+CONTRAST_METRICS = ("frozen_steps_to_threshold", "frozen_auc", "frozen_final_success")
+
+
+def _contrast_value(summary: Mapping[str, Any], metric: str, cell: str) -> float | None:
+    fz = summary.get("frozen") or {}
+    if metric == "frozen_steps_to_threshold":  # censored at the run length: never -> T
+        if cell not in fz.get("final_success", {}):
+            return None
+        hit = fz["steps_to_threshold"].get(cell)
+        return float(summary["steps"] if hit is None else hit)
+    if metric == "frozen_auc":
+        v = fz.get("auc", {}).get(cell)
+        return None if v is None else float(v)
+    v = fz.get("final_success", {}).get(cell)
+    return None if v is None else float(v)
+
+
+def paired_contrasts(grouped: Mapping[str, Sequence[Mapping[str, Any]]], *,
+                     reference: str | None = None,
+                     cells: Mapping[str, str] | None = None) -> list[dict[str, Any]]:
+    """Every variant against ``reference`` (default: the first), paired by seed.
+
+    For each metric of :data:`CONTRAST_METRICS` on its cell (``cells``: metric -> cell;
+    default ``real/cubes`` for steps and AUC, ``real/novel`` for final success), the paired
+    difference variant - reference over the seeds both have
+    (:func:`~csar_torchrl.experiments.paired_stats.paired_contrast`: mean, 95 % t CI, exact
+    sign-flip p). Steps to the threshold count a seed that never reaches it as the run length.
+    """
+    from csar_torchrl.experiments.paired_stats import paired_contrast
+
+    cells = {"frozen_steps_to_threshold": "real/cubes", "frozen_auc": "real/cubes",
+             "frozen_final_success": "real/novel", **dict(cells or {})}
+    labels = list(grouped)
+    if not labels:
+        return []
+    reference = labels[0] if reference is None else reference
+    if reference not in grouped:
+        raise ValueError(f"contrast reference {reference!r} is not a variant of the study "
+                         f"({labels}).")
+    by_seed = {label: {s["seed"]: s for s in ss} for label, ss in grouped.items()}
+    out = []
+    for label in labels:
+        if label == reference:
+            continue
+        seeds = sorted(set(by_seed[reference]) & set(by_seed[label]), key=str)
+        row: dict[str, Any] = {"reference": reference, "variant": label, "seeds": seeds}
+        for metric in CONTRAST_METRICS:
+            cell = cells[metric]
+            a = [_contrast_value(by_seed[reference][k], metric, cell) for k in seeds]
+            b = [_contrast_value(by_seed[label][k], metric, cell) for k in seeds]
+            row[metric] = {"cell": cell, **paired_contrast(a, b)}
+        out.append(row)
+    return out
+
+
 def study_report(
     dirs: Sequence[str | os.PathLike],
     *,
@@ -302,6 +360,7 @@ def study_report(
     out_dir: str | os.PathLike | None = None,
     title: str = "",
     by: Sequence[str] | None = None,
+    reference: str | None = None,
 ) -> dict[str, Any]:
     """Groups the run folders under ``dirs`` into variants and writes ``<name>.json/.csv/.png``.
 
@@ -315,6 +374,8 @@ def study_report(
         by: the keys that make a variant (default: the keys the multiruns swept, from their
             ``multirun.yaml``, else the config keys whose values differ between the runs;
             ``seed`` and the operational keys are never variant keys).
+        reference: the variant every other is contrasted with, paired by seed
+            (:func:`paired_contrasts`; default: the first variant).
 
     Returns:
         The results dict written to ``<name>.json``.
@@ -364,6 +425,7 @@ def study_report(
         "num_runs": len(runs),
         "config": common,  # the config keys every run shares
         "aggregate": aggregate_runs(grouped),
+        "contrasts": paired_contrasts(grouped, reference=reference),
         "runs": {label: [{k: v for k, v in s.items() if k != "history"} | {
             "real_success": s["history"][s["main"]]} for s in ss] for label, ss in grouped.items()},
         "errors": errors,
@@ -436,9 +498,40 @@ def format_study(results: Mapping[str, Any], *, markdown: bool = False) -> str:
         rows.append([label, *(_steps_cell(fz[c]) if c in fz else "n/a" for c in cells),
                      a["reached"], steps, per, f"{fs['mean']:.2f} +- {fs['std']:.2f}",
                      f"{ms['mean']:.2f} +- {ms['std']:.2f}"])
+    text = _table(head, rows, markdown=markdown)
+    contrasts = format_contrasts(results.get("contrasts") or [], markdown=markdown)
+    return text + ("\n\n" + contrasts if contrasts else "")
+
+
+def _table(head: Sequence[str], rows: Sequence[Sequence[str]], *, markdown: bool) -> str:
     if markdown:
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
     widths = [max(len(str(x)) for x in col) for col in zip(head, *rows, strict=True)]
     return "\n".join("  ".join(str(x).ljust(w) for x, w in zip(r, widths, strict=True))
                      for r in [head, *rows])
+
+
+def format_contrasts(contrasts: Sequence[Mapping[str, Any]], *, markdown: bool = False) -> str:
+    """The paired contrasts of :func:`paired_contrasts` as a table: per variant and metric the
+    mean difference (variant - reference), its 95 % t CI, the exact sign-flip p, the seeds and
+    the signs of the per-seed differences; empty without contrasts."""
+    if not contrasts:
+        return ""
+    head = ["variant - reference", "metric (cell)", "n", "mean difference", "95 % CI",
+            "p (exact sign flip)", "signs + / 0 / -"]
+    rows = []
+    for c in contrasts:
+        for metric in CONTRAST_METRICS:
+            m = c[metric]
+            if not m["n"]:
+                rows.append([f"{c['variant']} - {c['reference']}", f"{metric} ({m['cell']})",
+                             "0", "-", "-", "-", "-"])
+                continue
+            ci = "-" if m["ci95"] is None else f"[{m['ci95'][0]:+.3g}, {m['ci95'][1]:+.3g}]"
+            sg = m["signs"]
+            rows.append([f"{c['variant']} - {c['reference']}", f"{metric} ({m['cell']})",
+                         str(m["n"]), f"{m['diff_mean']:+.3g}", ci,
+                         f"{m['p_sign_flip']:.3g} (min {m['min_p']:.3g})",
+                         f"{sg['>0']} / {sg['=0']} / {sg['<0']}"])
+    return _table(head, rows, markdown=markdown)

@@ -190,3 +190,29 @@ def test_checkpointer_atomic_latest_and_pruning(tmp_path):
     ck.save(20, {"w": torch.zeros(1)}, agents)  # cleans the stale temp folder
     assert not (tmp_path / ".tmp-step_000020-999").exists()
     assert load_checkpoint(tmp_path / "step_000020" / "state.pt")["step"] == 20
+
+
+def test_paired_contrasts_pair_variants_by_seed_and_censor_never_reached():
+    from csar_torchrl.experiments.studies import format_contrasts, paired_contrasts
+
+    def run(seed, hit, auc, novel):
+        return {"seed": seed, "steps": 270, "frozen": {
+            "steps_to_threshold": {"real/cubes": hit},
+            "final_success": {"real/cubes": 0.9, "real/novel": novel},
+            "auc": {"real/cubes": auc}}}
+
+    grouped = {
+        "sim-to-real": [run(s, None if s == 2 else 150, 0.5, 0.6) for s in range(4)],
+        "sim-and-real": [run(s, 60 + s, 0.7, 0.8) for s in (0, 1, 2, 3, 9)],
+    }
+    (c,) = paired_contrasts(grouped, reference="sim-to-real")
+    assert c["seeds"] == [0, 1, 2, 3]  # seed 9 has no partner
+    steps = c["frozen_steps_to_threshold"]
+    assert steps["diffs"] == [60 - 150, 61 - 150, 62 - 270, 63 - 150]  # never -> 270
+    assert steps["p_sign_flip"] == 0.125 and steps["signs"]["<0"] == 4
+    assert c["frozen_auc"]["diff_mean"] == pytest.approx(0.2)
+    assert c["frozen_final_success"]["cell"] == "real/novel"
+    table = format_contrasts([c], markdown=True)
+    assert "| sim-and-real - sim-to-real | frozen_steps_to_threshold (real/cubes) | 4 |" in table
+    with pytest.raises(ValueError, match="not a variant"):
+        paired_contrasts(grouped, reference="nope")

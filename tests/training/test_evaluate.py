@@ -545,3 +545,61 @@ def test_a_pretrained_start_is_also_the_averaged_net_until_its_first_update():
     avg = agent.averaged_net.module.state_dict()
     assert all(torch.equal(avg[k], v) for k, v in donor.net.state_dict().items())
     env.close()
+
+
+def test_frozen_pretraining_levels_measure_every_k_steps_and_leave_training_unchanged(tmp_path):
+    import random
+
+    import numpy as np
+
+    from csar_torchrl.training.strategies import level_path
+
+    cfg = _standin_cfg(tmp_path)
+    calls = []
+
+    def never(agent):  # consumes every RNG: the saver must restore them
+        calls.append(agent.step)
+        random.random(), np.random.rand(), torch.rand(3)
+        return 0.0
+
+    plain = train(cfg, strategy="sim_only", run_dir=tmp_path / "plain", total_steps=6, seed=0)
+    measured = train(cfg, strategy="sim_only", run_dir=tmp_path / "m", total_steps=6, seed=0,
+                     levels=[0.3], level_dir=tmp_path / "m", level_measure=never, level_every=2)
+    assert measured["param_checksum"] == plain["param_checksum"]
+    assert measured["levels_measured"] == [[2, 0.0], [4, 0.0], [6, 0.0]]
+    assert measured["levels_reached"] == {} and len(calls) == 3
+
+    rates = iter([0.1, 0.35, 0.9])
+    run = tmp_path / "reach"
+    out = train(cfg, strategy="sim_only", run_dir=run, total_steps=6, seed=0, levels=[0.3],
+                level_dir=run, level_measure=lambda agent: next(rates), level_every=2)
+    saved = load_checkpoint(level_path(run, 0.3))
+    assert out["levels_reached"] == {"0.30": 4} and out["steps"] == 4  # stops at the level
+    assert saved["measure"] == "frozen" and saved["success_rate"] == 0.35 and saved["step"] == 4
+
+
+def test_a_frozen_pretraining_level_is_greedy_success_on_held_out_sim_scenes(tmp_path):
+    from csar_torchrl.experiments.experiment import _pretrain_parts, ensure_pretrained
+    from csar_torchrl.experiments.frozen_eval import FrozenLevelMeasure
+
+    cfg = _standin_cfg(tmp_path)
+    cfg.pretrain.cache_dir = str(tmp_path / "cache")
+    cfg.pretrain.max_steps = 4
+    frozen = OmegaConf.merge(cfg, {"pretrain": {"level_measure": "frozen", "frozen": {
+        "every": 2, "num_scenes": 2, "picks_per_scene": 2}}})
+    # its own cache: a level that means another thing never reuses an online one
+    assert "level_measure" in _pretrain_parts(frozen)
+    assert "level_measure" not in _pretrain_parts(cfg)
+    measure = FrozenLevelMeasure(frozen, num_scenes=2, picks_per_scene=2)
+    agent = PixelDQNAgent(SuctionNet("lite", heightmap_size=32, lite_stride=4),
+                          action_spec=fake_suction_env(32).action_spec)
+    rate = measure(agent)
+    assert 0.0 <= rate <= 1.0 and measure(agent) == rate  # the same held-out scenes each time
+    measure.close()
+    try:
+        state, info = ensure_pretrained(frozen, 0.05)
+    except RuntimeError as err:  # the tiny run may not reach even 0.05: the message says so
+        assert "frozen greedy success" in str(err)
+    else:
+        assert info["measure"] == "frozen" and info["success_rate"] >= 0.05
+        assert info["step"] % 2 == 0
