@@ -218,6 +218,7 @@ def plot_seed_curves(
     threshold: float | None = 0.8,
     title: str = "",
     ylabel: str = "real-agent suction success (windowed)",
+    steps: Sequence[int] | None = None,
 ) -> Path:
     """Several variants over seeds: mean line and min-max band (and +-1 std) per variant.
 
@@ -225,6 +226,12 @@ def plot_seed_curves(
         curves: variant label -> one windowed-success curve per seed (curves of unequal length
             are cut to the shortest).
         path: output PNG.
+
+    Keyword Args:
+        threshold: a dashed line at this success (None: none).
+        title, ylabel: the plot's title and y label.
+        steps: the training step of each curve point (default 1, 2, ...: one point a step;
+            a frozen curve evaluated every 15 steps from step 0 passes 0, 15, 30, ...).
 
     Examples:
         >>> import tempfile
@@ -237,7 +244,7 @@ def plot_seed_curves(
     for label, per_seed in curves.items():
         n = min(len(c) for c in per_seed)
         y = np.asarray([np.asarray(c, dtype=float)[:n] for c in per_seed])
-        x = np.arange(1, n + 1)
+        x = np.arange(1, n + 1) if steps is None else np.asarray(steps)[:n]
         mean, std = y.mean(0), y.std(0)
         (line,) = ax.plot(x, mean, lw=1.8, label=f"{label} (n={len(per_seed)})")
         ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=0.12, lw=0)

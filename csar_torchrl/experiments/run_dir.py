@@ -78,11 +78,15 @@ class ConfigChangedError(ValueError):
 def register_resolvers() -> None:
     """OmegaConf resolvers used by the recipe configs.
 
-    ``${div:a,b}`` = a / b; ``${if_null:a,b}`` = ``b`` when ``a`` is null, else ``a`` (the
-    recipes' ``hydra.run.dir: ${if_null:${run_dir},runs/<recipe>/${now:...}}``).
+    ``${div:a,b}`` = a / b; ``${mod:a,b}`` = the integer ``a mod b`` (``pretrain.seed:
+    ${mod:${seed},3}``: three pre-training seeds shared by a study's seeds); ``${if_null:a,b}``
+    = ``b`` when ``a`` is null, else ``a`` (the recipes' ``hydra.run.dir:
+    ${if_null:${run_dir},runs/<recipe>/${now:...}}``).
     """
     if not OmegaConf.has_resolver("div"):
         OmegaConf.register_new_resolver("div", lambda a, b: float(a) / float(b))
+    if not OmegaConf.has_resolver("mod"):
+        OmegaConf.register_new_resolver("mod", lambda a, b: int(a) % int(b))
     if not OmegaConf.has_resolver("if_null"):
         OmegaConf.register_new_resolver("if_null", lambda a, b: b if a is None else a)
 

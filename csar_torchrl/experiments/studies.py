@@ -161,6 +161,8 @@ def _frozen(run_dir: Path, summary: Mapping[str, Any]) -> dict[str, Any] | None:
                                    for c in cells},
             "final_success": {c: hist[-1]["cells"][c]["success"] for c in cells},
             "auc": dict((data.get("auc") or {}).get(summary["main"]) or {}),
+            "curves": {c: [[int(e["step"]), float(e["cells"][c]["success"])] for e in hist
+                           if c in e["cells"]] for c in cells},
             "start": dict((data.get("start") or {}).get(summary["main"]) or {}),
             "steps": [int(e["step"]) for e in hist]}
 
@@ -362,7 +364,8 @@ def study_report(
     by: Sequence[str] | None = None,
     reference: str | None = None,
 ) -> dict[str, Any]:
-    """Groups the run folders under ``dirs`` into variants and writes ``<name>.json/.csv/.png``.
+    """Groups the run folders under ``dirs`` into variants and writes
+    ``<name>.json/.csv/.md/.png``.
 
     Args:
         dirs: hydra sweep folders (``<hydra.sweep.dir>``) and/or run folders.
@@ -435,11 +438,35 @@ def study_report(
     }
     write_json(out_dir / f"{name}.json", results)
     _write_csv(out_dir / f"{name}.csv", grouped, common.get("pretrain.level"))
+    (out_dir / f"{name}.md").write_text(f"# {title or name}\n\n"
+                                        + format_study(results, markdown=True) + "\n")
     curves = {label: [windowed_success(s["history"][s["main"]], s["window"]) for s in ss]
               for label, ss in grouped.items()}
     thr = next(iter(grouped.values()))[0]["threshold"] if grouped else 0.8
     plot_seed_curves(curves, out_dir / f"{name}.png", threshold=thr, title=title or name)
+    _plot_frozen_curves(grouped, out_dir / f"{name}_frozen.png", threshold=thr,
+                        title=title or name)
     return results
+
+
+def _plot_frozen_curves(grouped: Mapping[str, Sequence[Mapping[str, Any]]], path: Path, *,
+                        threshold: float, title: str, cell: str = "real/cubes") -> Path | None:
+    """The paper's figure: the main robot's frozen greedy success on ``cell`` against the
+    real step, mean and bands over seeds per variant (``None`` without frozen curves)."""
+    curves, steps = {}, None
+    for label, ss in grouped.items():
+        per_seed = [s["frozen"]["curves"][cell] for s in ss
+                    if cell in (s.get("frozen") or {}).get("curves", {})]
+        if not per_seed:
+            continue
+        n = min(len(c) for c in per_seed)
+        these = [p[0] for p in per_seed[0][:n]]
+        steps = these if steps is None or len(these) < len(steps) else steps
+        curves[label] = [[p[1] for p in c[:n]] for c in per_seed]
+    if not curves:
+        return None
+    return plot_seed_curves(curves, path, threshold=threshold, title=title, steps=steps,
+                            ylabel=f"frozen greedy success, {cell}")
 
 
 def _write_csv(path: Path, grouped: Mapping[str, Sequence[Mapping[str, Any]]],

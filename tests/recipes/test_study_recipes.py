@@ -50,6 +50,11 @@ def test_study_multirun_report_and_relaunch(tmp_path):
     assert [(r["variant"], r["num_sim"], r["steps"]) for r in rows] == [
         ("1 sim + 1 real", "1", "12"), ("2 sim + 1 real", "2", "12")]
     assert (sweep / "csar_num_sim.png").stat().st_size > 1000
+    assert (sweep / "csar_num_sim_frozen.png").stat().st_size > 1000  # frozen curve vs step
+    assert "| variant |" in (sweep / "csar_num_sim.md").read_text()
+    (contrast,) = res["contrasts"]  # 2 sim against the first variant, paired by seed
+    assert (contrast["reference"], contrast["variant"]) == ("1 sim + 1 real", "2 sim + 1 real")
+    assert contrast["frozen_steps_to_threshold"]["n"] == 1
     assert "frozen steps to 80 % real/cubes" in stdout and "2 sim + 1 real" in stdout
 
     # re-launched into its folder: job 0 (finished) is skipped, job 1 (killed after its last

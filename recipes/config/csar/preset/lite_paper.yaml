@@ -14,6 +14,13 @@ env:
   sim:
     object_set: cubes
     object_size: 0.05
+  real:
+    # 2 of the real cell's 6 cubes are porous (pale; no cup seals on them). On the plain cube
+    # cell depth alone is enough: every start, even 10 pre-training steps, picks 0.80-0.875 of
+    # real cubes frozen and greedy (so no curve can show learning speed); with 2 porous cubes
+    # the start picks 0.375-0.475 and a perfect policy still 1.0 (4 sealable cubes for the 4
+    # picks of a held-out scene). docs/training.md, "The paper's protocol at the CPU scale".
+    porous_fraction: 0.34
 agent:
   explore_local_fraction: 0.0   # the paper's uniform epsilon picks
   annealing_num_steps: 270      # epsilon 0.5 -> 0.1 over the 270 real steps
@@ -21,6 +28,7 @@ real_agent: {}
 pretrain:
   level: 0.5                    # the paper's pre-training level
   level_measure: frozen         # greedy success on held-out sim cubes (pretrain.frozen)
+  seed: ${mod:${seed},3}        # three pre-training seeds; a study's seeds pair across them
   env_sim:
     object_set: cubes
 frozen_eval:
