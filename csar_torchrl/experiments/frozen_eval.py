@@ -420,7 +420,6 @@ class FrozenEvalHook:
         self.threshold = float(cfg.metrics.threshold) if "metrics" in cfg else 0.8
         self.history: dict[str, list[dict[str, Any]]] = {r: [] for r in self.robots}
         self._envs: dict[str, Any] = {}
-        self._absent: set[str] = set()
         old = self.run_dir / "frozen_eval.json"
         if old.is_file():  # a resumed run: keep the evaluations before the resume point
             import json
@@ -454,13 +453,13 @@ class FrozenEvalHook:
         rng = capture_rng_state()
         scalars: dict[str, float] = {}
         try:
+            for robot in [r for r in self.robots if r not in loop.names]:
+                # e.g. sim0 in a sim_to_real run: nothing to score, said once
+                logger.info("frozen_eval.robots has %r; this run has robots %s: it is not "
+                            "evaluated", robot, list(loop.names))
+                self.robots.remove(robot)
+                self.history.pop(robot, None)
             for robot in self.robots:
-                if robot not in loop.names:  # e.g. sim0 in a sim_to_real run: nothing to score
-                    if robot not in self._absent:
-                        self._absent.add(robot)
-                        logger.info("frozen_eval.robots has %r; this run has robots %s: it is "
-                                    "not evaluated", robot, list(loop.names))
-                    continue
                 agent = loop.agents[loop.agent_of_env[loop.names.index(robot)]]
                 # the policy a user deploys: the averaged network where the agent keeps one
                 deployed = getattr(agent, "deployed_actor", lambda: None)()

@@ -603,3 +603,15 @@ def test_a_frozen_pretraining_level_is_greedy_success_on_held_out_sim_scenes(tmp
     else:
         assert info["measure"] == "frozen" and info["success_rate"] >= 0.05
         assert info["step"] % 2 == 0
+
+
+def test_the_frozen_hook_skips_a_robot_the_strategy_lacks(tmp_path):
+    cfg = _standin_cfg(tmp_path)
+    hook = FrozenEvalHook(cfg, run_dir=tmp_path / "s2r", every=2, total_steps=2,
+                          robots=["real", "sim0"], cells=["real"], object_sets=["cubes"],
+                          at_start=True, num_scenes=2, picks_per_scene=2)
+    out = train(cfg, strategy="sim_to_real", run_dir=tmp_path / "s2r", total_steps=2, seed=0,
+                eval_hook=hook)
+    fe = json.loads((tmp_path / "s2r" / "frozen_eval.json").read_text())
+    assert list(fe["history"]) == ["real"] and [e["step"] for e in fe["history"]["real"]] == [0, 2]
+    assert set(out["frozen_eval"]["final"]) == {"real"}
