@@ -571,9 +571,24 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         "final windowed success: "
         + ", ".join(f"{n} {v:.2f}" for n, v in summary["final_success"].items()),
     ]
+    fz = summary.get("frozen_eval") or {}
+    for robot, finals in (fz.get("final") or {}).items():
+        for cell, final in finals.items():
+            start = ((fz.get("start") or {}).get(robot) or {}).get(cell)
+            hit = fz["steps_to_threshold"][robot].get(cell)
+            auc = ((fz.get("auc") or {}).get(robot) or {}).get(cell)
+            parts = [] if start is None else [f"start {start:.2f}"]
+            if auc is not None:  # a curve: evaluated from step 0 to the end
+                parts.append(f"first >= {thr} % at step {hit}" if hit is not None
+                             else f"never >= {thr} %")
+                parts.append(f"AUC {auc:.2f}")
+            parts.append(f"final {final:.2f}")
+            lines.append(f"frozen greedy {robot} on {cell}: " + ", ".join(parts))
     if "pretrained" in summary:
         p = summary["pretrained"]
-        lines.append(f"pre-trained to {p['level']:.2f} in {p['step']} sim steps ({p['cache']})")
+        how = " (frozen greedy)" if p.get("measure") == "frozen" else ""
+        lines.append(f"pre-trained to {p['level']:.2f}{how} in {p['step']} sim steps "
+                     f"({p['cache']})")
     lines.append(f"plot: {summary['plot']}")
     lines.append(f"run folder: {summary['run_dir']}")
     return "\n".join(lines)

@@ -29,6 +29,7 @@ from torchrl.envs.utils import RandomPolicy
 from csar_torchrl.experiments.run_dir import write_json
 from csar_torchrl.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from csar_torchrl.training.evaluate import HELDOUT_SEED_BASE, evaluate_policy
+from csar_torchrl.training.metrics import perfect_policy_band
 
 __all__ = [
     "FrozenEvalHook",
@@ -420,6 +421,7 @@ class FrozenEvalHook:
         self.threshold = float(cfg.metrics.threshold) if "metrics" in cfg else 0.8
         self.history: dict[str, list[dict[str, Any]]] = {r: [] for r in self.robots}
         self._envs: dict[str, Any] = {}
+        self._bands: dict[str, Any] = {}  # robot -> the perfect-policy band of its schedule
         old = self.run_dir / "frozen_eval.json"
         if old.is_file():  # a resumed run: keep the evaluations before the resume point
             import json
@@ -461,6 +463,8 @@ class FrozenEvalHook:
                 self.history.pop(robot, None)
             for robot in self.robots:
                 agent = loop.agents[loop.agent_of_env[loop.names.index(robot)]]
+                if robot not in self._bands:
+                    self._bands[robot] = self._null_band(agent, tracker.window)
                 # the policy a user deploys: the averaged network where the agent keeps one
                 deployed = getattr(agent, "deployed_actor", lambda: None)()
                 deployed = agent if deployed is None else deployed
@@ -507,12 +511,22 @@ class FrozenEvalHook:
                     if hist[0]["step"] == 0 else None)
         return out
 
+    def _null_band(self, agent: Any, window: int) -> tuple[np.ndarray, np.ndarray] | None:
+        cfg = getattr(agent, "config", None) or {}
+        if "eps_init" not in cfg:
+            return None
+        lo, _, hi = perfect_policy_band(
+            total_steps=self.total_steps, window=window, eps_init=cfg["eps_init"],
+            eps_end=cfg["eps_end"], annealing_num_steps=cfg["annealing_num_steps"],
+            random_success=NULL_RANDOM_SUCCESS)
+        return lo, hi
+
     def _write(self, tracker: Any) -> None:
         write_json(self.run_dir / "frozen_eval.json",
                    {**self.summary(), "history": self.history})
         _plot_frozen_vs_online(self.history, {r: tracker.curve(r) for r in self.robots},
                                self.run_dir / "plots" / "frozen_vs_online.png",
-                               threshold=self.threshold)
+                               threshold=self.threshold, bands=self._bands)
 
     def close(self) -> None:
         for env in self._envs.values():
@@ -587,16 +601,27 @@ def plot_eval_table(table: Mapping[str, Mapping[str, Mapping[str, Any]]],
     return _save(eval_table_figure(table, threshold=threshold), path)
 
 
-def _plot_frozen_vs_online(history, curves, path: Path, *, threshold: float) -> Path:
+#: the success of a uniformly random pick assumed for the perfect-policy band (the random
+#: baseline on the simulated real cell's cubes: 0.04, README)
+NULL_RANDOM_SUCCESS = 0.05
+
+
+def _plot_frozen_vs_online(history, curves, path: Path, *, threshold: float,
+                           bands: Mapping[str, Any] | None = None) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(history), figsize=(6 * len(history), 3.6), dpi=110,
+    fig, axes = plt.subplots(1, len(history), figsize=(6 * len(history), 4.8), dpi=110,
                              squeeze=False)
     for ax, (robot, hist) in zip(axes[0], history.items(), strict=True):
         y = np.asarray(curves[robot], dtype=float)
+        band = (bands or {}).get(robot)
+        if band is not None:  # where the epsilon schedule alone puts a perfect policy
+            lo, hi = band
+            ax.fill_between(np.arange(1, lo.size + 1), lo, hi, color="0.85", lw=0,
+                            label="online: a perfect policy, same epsilon (10-90 %)")
         ax.plot(np.arange(1, y.size + 1), y, color="0.5", lw=1.2, label="online windowed")
         cells = list(hist[-1]["cells"]) if hist else []
         for cell in cells:
@@ -608,7 +633,8 @@ def _plot_frozen_vs_online(history, curves, path: Path, *, threshold: float) -> 
                         capsize=3, label=f"frozen greedy {cell}")
         ax.axhline(threshold, color="k", ls="--", lw=0.8)
         ax.set(title=robot, xlabel="training step", ylabel="suction success", ylim=(-0.02, 1.02))
-        ax.legend(fontsize=9, loc="best")
+        ax.legend(fontsize=9, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2,
+                  frameon=False)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path)

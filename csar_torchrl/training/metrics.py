@@ -15,7 +15,50 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["SuccessTracker", "steps_to_threshold", "windowed_success"]
+__all__ = ["SuccessTracker", "perfect_policy_band", "steps_to_threshold", "windowed_success"]
+
+
+def perfect_policy_band(
+    *,
+    total_steps: int,
+    window: int,
+    eps_init: float,
+    eps_end: float,
+    annealing_num_steps: int,
+    random_success: float = 0.05,
+    quantiles: tuple[float, float] = (0.1, 0.9),
+    num_runs: int = 1000,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The windowed online success a perfect policy shows under epsilon-greedy exploration.
+
+    The null of an online learning curve: a policy whose greedy pick always succeeds, exploring
+    with ``eps(t) = max(eps_end, eps_init - t (eps_init - eps_end) / annealing_num_steps)``
+    (TorchRL's ``EGreedyModule`` schedule) where a random pick succeeds with probability
+    ``random_success``, simulated ``num_runs`` times and windowed like the runs. A windowed
+    curve inside this band says nothing about learning: the schedule alone puts it there.
+
+    Returns:
+        ``(low, median, high)`` over the runs at each step, ``low``/``high`` the ``quantiles``.
+
+    Examples:
+        >>> lo, med, hi = perfect_policy_band(total_steps=100, window=20, eps_init=0.5,
+        ...                                   eps_end=0.1, annealing_num_steps=100)
+        >>> bool(med[10] < 0.8 <= med[-1]), bool((lo <= med).all() and (med <= hi).all())
+        (True, True)
+    """
+    t = np.arange(int(total_steps))
+    slope = (float(eps_init) - float(eps_end)) / max(int(annealing_num_steps), 1)
+    eps = np.maximum(float(eps_end), float(eps_init) - t * slope)
+    p = (1.0 - eps) + eps * float(random_success)
+    rng = np.random.default_rng(seed)
+    hits = rng.random((int(num_runs), t.size)) < p
+    c = np.concatenate([np.zeros((hits.shape[0], 1)), np.cumsum(hits, axis=1)], axis=1)
+    idx = np.arange(1, t.size + 1)
+    lo_idx = np.maximum(idx - int(window), 0)
+    curves = (c[:, idx] - c[:, lo_idx]) / (idx - lo_idx)
+    q = np.quantile(curves, [quantiles[0], 0.5, quantiles[1]], axis=0)
+    return q[0], q[1], q[2]
 
 
 def windowed_success(successes: Iterable[bool | float], window: int) -> np.ndarray:
