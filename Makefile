@@ -61,8 +61,15 @@ TEST_JOBS ?= 2
 test: $(STAMP)
 	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup tests --doctest-modules csar_torchrl
 
+# The default run, with a frozen greedy learning curve of the real agent on held-out real-cell
+# cubes at step 0 and every 30 steps (cylinders and novel shapes at the end): printed and
+# plotted (plots/frozen_vs_online.png). Evaluating never changes the training trajectory.
+DEMO_FROZEN := frozen_eval.every=30 frozen_eval.object_sets=[cubes] \
+	frozen_eval.final_object_sets=[cylinders,novel] frozen_eval.num_scenes=10 \
+	frozen_eval.picks_per_scene=4
+
 demo: $(USE_VENV)
-	$(RUN) $(PY) recipes/csar.py
+	$(RUN) $(PY) recipes/csar.py $(DEMO_FROZEN)
 
 lint: $(USE_VENV)
 	$(PY) -m ruff check csar_torchrl tests recipes benchmarks
