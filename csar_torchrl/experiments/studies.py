@@ -317,6 +317,18 @@ def _contrast_value(summary: Mapping[str, Any], metric: str, cell: str) -> float
     return None if v is None else float(v)
 
 
+def _variant_named(name: str | None, variants: Mapping[str, Sequence[str]]) -> str | None:
+    """The variant label ``name`` means: a label, a swept ``key=value`` or a bare value."""
+    if name is None or name in variants:
+        return name
+    hits = [label for label, values in variants.items()
+            if name in values or name in [v.split("=", 1)[-1] for v in values]]
+    if len(hits) == 1:
+        return hits[0]
+    raise ValueError(f"contrast reference {name!r} names {len(hits)} variants of the study; "
+                     f"give one of {list(variants)} (or its key=value).")
+
+
 def paired_contrasts(grouped: Mapping[str, Sequence[Mapping[str, Any]]], *,
                      reference: str | None = None,
                      cells: Mapping[str, str] | None = None) -> list[dict[str, Any]]:
@@ -428,7 +440,7 @@ def study_report(
         "num_runs": len(runs),
         "config": common,  # the config keys every run shares
         "aggregate": aggregate_runs(grouped),
-        "contrasts": paired_contrasts(grouped, reference=reference),
+        "contrasts": paired_contrasts(grouped, reference=_variant_named(reference, variants)),
         "runs": {label: [{k: v for k, v in s.items() if k != "history"} | {
             "real_success": s["history"][s["main"]]} for s in ss] for label, ss in grouped.items()},
         "errors": errors,

@@ -216,3 +216,15 @@ def test_paired_contrasts_pair_variants_by_seed_and_censor_never_reached():
     assert "| sim-and-real - sim-to-real | frozen_steps_to_threshold (real/cubes) | 4 |" in table
     with pytest.raises(ValueError, match="not a variant"):
         paired_contrasts(grouped, reference="nope")
+
+
+def test_a_contrast_reference_may_be_a_label_a_key_value_or_a_value():
+    from csar_torchrl.experiments.studies import _variant_named
+
+    variants = {"sim-to-real (real alone)": ["strategy=sim_to_real"],
+                "sim-and-real (CSAR)": ["strategy=sim_and_real"]}
+    for name in ("sim-to-real (real alone)", "strategy=sim_to_real", "sim_to_real"):
+        assert _variant_named(name, variants) == "sim-to-real (real alone)"
+    assert _variant_named(None, variants) is None
+    with pytest.raises(ValueError, match="names 0 variants"):
+        _variant_named("shared_replay", variants)
