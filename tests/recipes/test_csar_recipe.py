@@ -160,3 +160,28 @@ def test_pretrain_cache_levels_do_not_depend_on_request_order(tmp_path):
     assert info_low["step"] < info_high["step"] == info_direct["step"]
     for key, value in direct["net"].items():
         assert torch.equal(high["net"][key], value), key
+
+
+def test_lite_paper_curve_path_smoke(tmp_path):
+    """preset=lite_paper on the real envs at a tiny size: the frozen curve from step 0, the
+    end-only cells, the kept policies and load_policy at every evaluated step."""
+    from csar_torchrl.experiments.frozen_eval import kept_policy_steps, load_policy
+
+    with initialize_config_dir(str(CONFIG_DIR), version_base=None):
+        cfg = compose("config", overrides=[
+            "preset=lite_paper", "net.heightmap_size=32", "num_sim=1", "total_steps=3",
+            "frozen_eval.every=3", "frozen_eval.num_scenes=1", "frozen_eval.picks_per_scene=2",
+            "pretrain.level=null", "env.real.camera_resolution=[160,90]", "logger.backend=none",
+            "progress=false", f"runs_root={tmp_path / 'runs'}", f"run_dir={tmp_path / 'run'}"])
+    s = run_experiment(cfg)
+    run = tmp_path / "run"
+    fe = json.loads((run / "frozen_eval.json").read_text())
+    assert [e["step"] for e in fe["history"]["real"]] == [0, 3]
+    assert sorted(fe["history"]["real"][-1]["cells"]) == ["real/cubes", "real/cylinders",
+                                                           "real/novel"]
+    assert fe["history"]["real"][0]["cells"]["real/cubes"]["num_picks"] == 2
+    assert set(s["frozen_eval"]["start"]) == {"real", "sim0"}
+    for robot in ("real", "sim0"):
+        assert kept_policy_steps(run, robot) == [0, 3]
+        for step in (0, 3):
+            assert not load_policy(run, robot, step=step).training
