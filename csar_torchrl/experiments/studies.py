@@ -108,7 +108,7 @@ def compose_csar_config(
             f"no preset {preset!r} in {config_dir / 'preset'}; choose one of "
             f"{sorted(p.stem for p in (config_dir / 'preset').glob('*.yaml'))}."
         )
-    cfg = OmegaConf.merge(base, OmegaConf.load(preset_file) or {})
+    cfg = OmegaConf.merge(base, _load_preset(config_dir / "preset", preset))
     for key, value in (replace or {}).items():
         section = key.rpartition(".")[0]
         if section and OmegaConf.select(cfg, section) is None:
@@ -117,6 +117,21 @@ def compose_csar_config(
         OmegaConf.update(cfg, key, value, merge=False)
     dotlist = [o[1:] if o.startswith("+") else o for o in overrides]
     return OmegaConf.merge(cfg, OmegaConf.from_dotlist(dotlist))
+
+
+def _load_preset(folder: Path, name: str, seen: tuple[str, ...] = ()) -> DictConfig:
+    """``folder/<name>.yaml`` after the presets its ``defaults`` list names (hydra's own
+    reading of a defaults list inside a group option: ``[other, _self_]``)."""
+    if name in seen:
+        raise ValueError(f"preset {name!r} includes itself through {' -> '.join(seen)}.")
+    conf = OmegaConf.load(folder / f"{name}.yaml") or OmegaConf.create({})
+    defaults = conf.pop("defaults", None) or []
+    merged = OmegaConf.create({})
+    for item in defaults:
+        if item == "_self_":
+            continue
+        merged = OmegaConf.merge(merged, _load_preset(folder, str(item), (*seen, name)))
+    return OmegaConf.merge(merged, conf)
 
 
 def machine_info() -> dict[str, Any]:

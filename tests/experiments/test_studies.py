@@ -228,3 +228,18 @@ def test_a_contrast_reference_may_be_a_label_a_key_value_or_a_value():
     assert _variant_named(None, variants) is None
     with pytest.raises(ValueError, match="names 0 variants"):
         _variant_named("shared_replay", variants)
+
+
+def test_a_preset_may_include_another_as_hydra_does():
+    from hydra import compose, initialize_config_dir
+
+    from csar_torchrl.experiments.studies import compose_csar_config
+
+    conf = Path(__file__).resolve().parents[2] / "recipes" / "config" / "csar"
+    ours = compose_csar_config(conf, preset="paper")
+    with initialize_config_dir(str(conf), version_base=None):
+        hydras = compose("config", overrides=["preset=paper"])
+    for key in ("env.sim.object_set", "env.real.porous_fraction", "pretrain.level_measure",
+                "frozen_eval.every", "net.variant", "agent.lr"):
+        assert OmegaConf.select(ours, key) == OmegaConf.select(hydras, key), key
+    assert ours.net.variant == "paper" and ours.pretrain.level_measure == "frozen"

@@ -5,6 +5,11 @@
 # 0.5 -> 0.1 over the 270 real steps. About 6 s per agent step on this 2-core CPU
 # (docs/agent.md): hours per seed; meant for a GPU or an AMX CPU (docs/performance.md).
 #   python recipes/csar.py preset=paper seed=0
+# The protocol is preset=lite_paper's (cubes only, frozen pre-training level, the frozen curve
+# from step 0 every 15 real steps, 2 porous cubes in the real cell); only the scale differs.
+defaults:
+  - lite_paper
+  - _self_
 net:
   variant: paper
   heightmap_size: 224
@@ -12,7 +17,6 @@ env:
   sim:
     camera: pinhole
     motion: physics
-    object_set: mixed       # the sims train on the scenes they pre-train on
   real:
     camera_resolution: [1280, 720]
 agent:
