@@ -358,6 +358,9 @@ def train(
         "plot": str(plot),
         "run_dir": str(run_dir),
         "wall_time_s": time.time() - t0,
+        # wall seconds of each CSAR iteration (acting, training, mixing; not the frozen
+        # evaluations or checkpoints between them)
+        "iteration_time_s": [None if v != v else round(v, 4) for v in runner.iteration_time_s],
         **({"frozen_eval": eval_hook.summary()} if eval_hook is not None else {}),
         **dict(extra_summary or {}),
     }

@@ -26,6 +26,7 @@ replays the same steps as an uninterrupted one (see :mod:`csar_torchrl.experimen
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -138,6 +139,9 @@ class Runner:
         self.ops: dict[str, list[Op]] = {d: [] for d in DESTINATIONS}
         self.step = 0
         self.curves: dict[str, dict[str, list[float]]] = {}
+        #: wall seconds of each CSAR iteration (``loop.step()``), one per step from step 1
+        #: (NaN: a step run before a resume whose checkpoint did not keep them)
+        self.iteration_time_s: list[float] = []
 
     def register_op(self, dest: str, op: Op) -> None:
         """Adds ``op`` (called as ``op(step=, out=, runner=)``) at ``dest``."""
@@ -154,6 +158,7 @@ class Runner:
         # checkpoints from before the curves were kept: the curves start NaN-padded
         self.curves = {n: {k: list(v) for k, v in c.items()}
                        for n, c in state.get("curves", {}).items()}
+        self.iteration_time_s = [float(v) for v in state.get("iteration_time_s", [])]
         return state["rng"]
 
     def _record(self, step: int, out: Mapping[str, Any]) -> None:
@@ -170,7 +175,7 @@ class Runner:
         self.checkpointer.save(step, {
             "loop": self.loop.state_dict(), "tracker": self.tracker.state_dict(),
             "mixer": self.mixer.state_dict() if self.mixer is not None else {},
-            "curves": self.curves,
+            "curves": self.curves, "iteration_time_s": self.iteration_time_s,
             **dict(self.extra_state() if self.extra_state is not None else {}),
             "rng": capture_rng_state()}, self.agents)
         if self.on_checkpoint is not None:
@@ -193,7 +198,12 @@ class Runner:
             self.step = step
             for op in self.ops["pre_step"]:
                 op(step=step, out=None, runner=self)
+            t0 = time.perf_counter()
             out = self.loop.step()  # one CSAR iteration (Algorithm 1)
+            times = self.iteration_time_s
+            del times[step - 1:]
+            times.extend([float("nan")] * (step - 1 - len(times)))
+            times.append(time.perf_counter() - t0)
             self._record(step, out)
             scalars: dict[str, float] = {}
             for name, o in out.items():

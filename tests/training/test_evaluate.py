@@ -508,6 +508,7 @@ def test_the_frozen_curve_starts_at_step_0_keeps_each_policy_and_changes_nothing
                    eval_hook=hook)
     # the fingerprint: evaluating at 0 and keeping every policy leave training unchanged
     assert hooked["param_checksum"] == plain["param_checksum"]
+    assert len(hooked["iteration_time_s"]) == 6 and min(hooked["iteration_time_s"]) > 0
     assert hooked["history"] == plain["history"]
     fe = json.loads((run / "frozen_eval.json").read_text())
     hist = fe["history"]["real"]

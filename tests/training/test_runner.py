@@ -96,6 +96,10 @@ def test_resume_restores_state_and_reset_uses_the_start_step(tmp_path):
     again.run(6, rng_state=rng)
     assert loop.events[0] == ("reset", 6, False) and loop.events[1] == ("step", 7)
     assert again.tracker.history["sim0"] == first.tracker.history["sim0"]
+    # one wall time a CSAR iteration, the first 6 from the checkpoint, the 7th measured again
+    assert len(first.iteration_time_s) == len(again.iteration_time_s) == 7
+    assert again.iteration_time_s[:6] == first.iteration_time_s[:6]
+    assert min(again.iteration_time_s) >= 0.0
 
 
 def test_callbacks_from_config(tmp_path):
