@@ -172,8 +172,11 @@ def _frozen(run_dir: Path, summary: Mapping[str, Any]) -> dict[str, Any] | None:
     cells = list(hist[-1]["cells"])
     return {"robot": summary["main"], "every": data.get("every"), "threshold": threshold,
             "num_picks": data.get("num_picks"),
+            # only for a curve: a cell evaluated at the end alone has no "steps to" (it would
+            # read as the run length)
             "steps_to_threshold": {c: steps_to_frozen_threshold(hist, c, threshold=threshold)
-                                   for c in cells},
+                                   for c in cells
+                                   if sum(c in e["cells"] for e in hist) > 1},
             "final_success": {c: hist[-1]["cells"][c]["success"] for c in cells},
             "auc": dict((data.get("auc") or {}).get(summary["main"]) or {}),
             "curves": {c: [[int(e["step"]), float(e["cells"][c]["success"])] for e in hist
@@ -308,9 +311,10 @@ def aggregate_runs(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str,
             out[label]["frozen_steps_to_threshold"] = {
                 c: _steps_stats([s["frozen"]["steps_to_threshold"].get(c) for s in frozen],
                                 [s["steps"] for s in frozen]) for c in cells}
+            finals = list(dict.fromkeys(c for s in frozen for c in s["frozen"]["final_success"]))
             out[label]["frozen_final_success"] = {
                 c: _stats([s["frozen"]["final_success"][c] for s in frozen
-                           if c in s["frozen"]["final_success"]]) for c in cells}
+                           if c in s["frozen"]["final_success"]]) for c in finals}
     return out
 
 
@@ -538,9 +542,12 @@ def format_study(results: Mapping[str, Any], *, markdown: bool = False) -> str:
     labels = [v for v in order if v in results["aggregate"]]
     cells = list(dict.fromkeys(c for v in labels for c in
                                results["aggregate"][v].get("frozen_steps_to_threshold", {})))
+    finals = list(dict.fromkeys(c for v in labels for c in
+                                results["aggregate"][v].get("frozen_final_success", {})))
     head = ["variant", *(f"frozen steps to 80 % {c} (reached seeds)" for c in cells),
-            "seeds at 80 %", "steps to 80 % (mean +- std, reached seeds)",
-            "steps to 80 % (per seed)", "final success", "mean success"]
+            *(f"frozen final {c}" for c in finals),
+            "seeds at 80 % (online)", "online steps to 80 % (mean +- std, reached seeds)",
+            "online steps to 80 % (per seed)", "online final success", "online mean success"]
     rows = []
     for label in labels:
         a = results["aggregate"][label]
@@ -549,7 +556,10 @@ def format_study(results: Mapping[str, Any], *, markdown: bool = False) -> str:
         per = ", ".join("-" if v is None else str(v) for v in a["steps_to_threshold"])
         fz = a.get("frozen_steps_to_threshold", {})
         fs, ms = a["final_success"], a["mean_success"]
+        ff = a.get("frozen_final_success", {})
         rows.append([label, *(_steps_cell(fz[c]) if c in fz else "n/a" for c in cells),
+                     *(f"{ff[c]['mean']:.2f} +- {ff[c]['std']:.2f}"
+                       if ff.get(c, {}).get("mean") is not None else "n/a" for c in finals),
                      a["reached"], steps, per, f"{fs['mean']:.2f} +- {fs['std']:.2f}",
                      f"{ms['mean']:.2f} +- {ms['std']:.2f}"])
     text = _table(head, rows, markdown=markdown)
