@@ -338,7 +338,6 @@ def _rank_sockets(parent: int) -> list[tuple[str, str]]:
     return out
 
 
-@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux procfs")
 def test_documented_one_command_launch_runs_on_loopback_only(smoke_run):
     """The ranks of `launch.nproc=3` (smoke_run): every TCP socket of theirs, listening or
     connected, is bound to 127.0.0.1; output prefixed by rank; one precision line per rank."""
