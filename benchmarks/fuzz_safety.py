@@ -73,6 +73,13 @@ if __name__ == "__main__":  # a script fuzzes the layer next to it, not another 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from csar_torchrl.atomic_io import atomic_write  # noqa: E402
 from csar_torchrl.envs.real.interfaces import ArmDriver, ArmStatus, GripperDriver  # noqa: E402
+from tests.envs.real.hostile_inputs import (  # noqa: E402
+    LyingArray,
+    LyingFloat,
+    LyingList,
+    RaisingArray,
+    RaisingFloat,
+)
 
 RESULTS = Path(__file__).resolve().parent / "results" / "fuzz_safety.json"
 #: the files of the layer under test (a change to any of them marks the recorded commit dirty)
@@ -487,58 +494,8 @@ class RecordingGripper(GripperDriver):
 
 
 # ============================================================================ the generator
-# Inputs that lie or raise: a layer must read each once and send what it checked.
-class LyingFloat(float):
-    """A float that ``float()`` reads as ``first`` once, then as ``later``."""
-
-    def __new__(cls, first: float, later: float):
-        obj = super().__new__(cls, first)
-        obj.later, obj.reads = later, 0
-        return obj
-
-    def __float__(self) -> float:
-        self.reads += 1
-        return float.__float__(self) if self.reads == 1 else float(self.later)
-
-
-class RaisingFloat(float):
-    """A float whose ``__float__`` and ``__repr__`` raise."""
-
-    def __float__(self) -> float:
-        raise RuntimeError("__float__ refuses")
-
-    def __repr__(self) -> str:
-        raise RuntimeError("__repr__ refuses")
-
-
-class RaisingArray:
-    """An object whose ``__array__`` raises."""
-
-    def __array__(self, dtype=None, copy=None):
-        raise RuntimeError("__array__ refuses")
-
-
-class LyingArray:
-    """``first`` for the first ``__array__`` call, ``later`` after."""
-
-    def __init__(self, first, later):
-        self.first, self.later, self.reads = first, later, 0
-
-    def __array__(self, dtype=None, copy=None):
-        self.reads += 1
-        return np.array(self.first if self.reads == 1 else self.later, dtype=dtype)
-
-
-class LyingList(list):
-    """Iterating it (as ``np.asarray`` does) yields ``first``; indexing it (as a driver's
-    ``pose[i]`` would) gives ``later``."""
-
-    def __init__(self, first, later):
-        super().__init__(later)
-        self.first = list(first)
-
-    def __iter__(self):
-        return iter(self.first)
+# Inputs that lie or raise (tests/envs/real/hostile_inputs.py): a layer must read each once
+# and send what it checked.
 
 
 #: the cup of the project's EPick set-up: TCP 15 cm beyond the flange along its z

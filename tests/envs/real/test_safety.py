@@ -25,6 +25,13 @@ from csar_torchrl.envs.real.se3 import (
     ur5_forward_kinematics,
     ur5_inverse_kinematics,
 )
+from tests.envs.real.hostile_inputs import (
+    LyingArray,
+    LyingFloat,
+    LyingList,
+    RaisingArray,
+    RaisingFloat,
+)
 
 LIMITS = SafetyLimits()
 TOP = [math.pi, 0.0, 0.0]
@@ -545,58 +552,12 @@ def test_the_tool_turns_and_moves_at_most_as_the_sampling_bound_says():
 
 
 # ---------------------------------------------------------------------- inputs that raise or lie
-class _RaisingArray:
-    def __array__(self, dtype=None, copy=None):
-        raise RuntimeError("__array__ refuses")
-
-
-class _RaisingFloat(float):
-    def __float__(self):
-        raise RuntimeError("__float__ refuses")
-
-    def __repr__(self):
-        raise RuntimeError("__repr__ refuses")
-
-
-class _LyingFloat(float):
-    """``first`` the first time ``float()`` reads it, ``later`` after."""
-
-    def __new__(cls, first, later):
-        obj = super().__new__(cls, first)
-        obj.later, obj.reads = later, 0
-        return obj
-
-    def __float__(self):
-        self.reads += 1
-        return float.__float__(self) if self.reads == 1 else float(self.later)
-
-
-class _LyingArray:
-    def __init__(self, first, later):
-        self.first, self.later, self.reads = first, later, 0
-
-    def __array__(self, dtype=None, copy=None):
-        self.reads += 1
-        return np.array(self.first if self.reads == 1 else self.later, dtype=dtype)
-
-
-class _LyingList(list):
-    """Iterating it (as ``np.asarray`` does) yields ``first``; indexing it (as a driver's
-    ``pose[i]`` would) gives ``later``."""
-
-    def __init__(self, first, later):
-        super().__init__(later)
-        self.first = list(first)
-
-    def __iter__(self):
-        return iter(self.first)
-
-
+# (the classes: tests/envs/real/hostile_inputs.py, shared with the fuzz)
 GOOD_POSE = [0.5, 0.0, 0.2] + TOP
 MALFORMED_VECTORS = {
     "tensor with grad": lambda: torch.tensor(GOOD_POSE, requires_grad=True),
-    "raising __array__": _RaisingArray,
-    "raising __float__ item": lambda: [_RaisingFloat(0.5)] + GOOD_POSE[1:],
+    "raising __array__": RaisingArray,
+    "raising __float__ item": lambda: [RaisingFloat(0.5)] + GOOD_POSE[1:],
     "tensor-with-grad item": lambda: [torch.tensor(0.5, requires_grad=True)] + GOOD_POSE[1:],
     "nested": lambda: [0.5, [0.0], 0.2, math.pi, 0.0, 0.0],
     "nested 2-d": lambda: [GOOD_POSE],
@@ -610,7 +571,7 @@ MALFORMED_VECTORS = {
 }
 MALFORMED_NUMBERS = {
     "tensor with grad": lambda: torch.tensor(0.2, requires_grad=True),
-    "raising __float__ and __repr__": lambda: _RaisingFloat(0.2),
+    "raising __float__ and __repr__": lambda: RaisingFloat(0.2),
     "huge int": lambda: 10**400,
     "numpy complex": lambda: np.complex128(0.2),
     "complex": lambda: 0.2 + 0j,
@@ -660,9 +621,9 @@ def test_a_malformed_number_is_refused_naming_it(name, arg):
 def test_the_gripper_gets_the_checked_timeout_not_a_second_read():
     raw = CountingGripper()
     g = SafetyGripper(raw)
-    g.activate(timeout=_LyingFloat(1.0, INF))
-    assert g.grip(timeout=_LyingFloat(1.5, INF)) is True
-    g.release(timeout=_LyingFloat(2.0, 1e308))
+    g.activate(timeout=LyingFloat(1.0, INF))
+    assert g.grip(timeout=LyingFloat(1.5, INF)) is True
+    g.release(timeout=LyingFloat(2.0, 1e308))
     assert raw.calls == [("activate", 1.0), ("grip", 1.5), ("release", 2.0)]
     assert all(type(t) is float for _, t in raw.calls)
 
@@ -682,16 +643,16 @@ def test_the_arm_gets_the_checked_values_not_a_second_read():
     arm = RecoveringArm(home)
     safe = SafetyLayer(arm)
     into_table = [0.5, 0.0, -0.2] + TOP
-    safe.move_linear(_LyingArray(GOOD_POSE, into_table), speed=_LyingFloat(0.2, 50.0),
-                     acceleration=_LyingFloat(0.5, 1e3), timeout=_LyingFloat(5.0, INF))
+    safe.move_linear(LyingArray(GOOD_POSE, into_table), speed=LyingFloat(0.2, 50.0),
+                     acceleration=LyingFloat(0.5, 1e3), timeout=LyingFloat(5.0, INF))
     swung = home + np.array([0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
-    safe.move_joint(_LyingList(list(home), list(swung)), speed=_LyingFloat(0.5, 100.0),
-                    acceleration=0.5, timeout=_LyingFloat(5.0, INF))
+    safe.move_joint(LyingList(list(home), list(swung)), speed=LyingFloat(0.5, 100.0),
+                    acceleration=0.5, timeout=LyingFloat(5.0, INF))
     (_, pose, v, a, t, _), (_, q, vj, _, tj, _) = arm.received
     assert pose.tolist() == GOOD_POSE and np.allclose(q, home)
     assert (v, a, t, vj, tj) == (0.2, 0.5, 5.0, 0.5, 5.0)
     assert all(type(x) is float for x in (v, a, t, vj, tj))
-    assert safe.recover_from_protective_stop(timeout=_LyingFloat(5.0, INF))
+    assert safe.recover_from_protective_stop(timeout=LyingFloat(5.0, INF))
     assert arm.recoveries == [5.0] and type(arm.recoveries[0]) is float
 
 
