@@ -483,7 +483,7 @@ def gap_parts(args) -> None:
     policies.update(make_baselines(("heuristic",)))
     out = {}
     for part in args.parts.split(","):
-        gap = {"_target_": "csar_torchrl.envs.real.sim_hardware.RealityGap",
+        gap = {"_target_": "csar_torchrl.envs.real.simulated.gap.RealityGap",
                "scale": float(cfg.env.real.get("reality_gap", 1.0)), **GAP_PARTS[part]}
         part_cfg = OmegaConf.merge(cfg, {"env": {"real": {"reality_gap": gap}}})
         res = evaluate_cells(policies, part_cfg, progress=print,

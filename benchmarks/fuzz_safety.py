@@ -1,8 +1,8 @@
 """An independent fuzz of the safety layer: no unsafe command may reach the arm (issue 10).
 
 Sends ``--n`` commands (default 50,000) through
-:class:`~csar_torchrl.envs.real.safety.SafetyLayer` and
-:class:`~csar_torchrl.envs.real.safety.SafetyGripper` to a recording fake arm and gripper:
+:class:`~csar_torchrl.envs.real.safety.layer.SafetyLayer` and
+:class:`~csar_torchrl.envs.real.safety.gripper.SafetyGripper` to a recording fake arm and gripper:
 ``moveL`` poses, ``moveJ`` joint vectors, speeds, accelerations, timeouts and gripper commands,
 including NaN, +-inf, huge (1e308) and denormal (5e-324) values, wrong shapes and types,
 negative and zero speeds, rotation vectors of huge norm, inputs that raise or lie (tensors that
@@ -16,8 +16,8 @@ jogged anywhere, in and out of the workspace); some commands go through a dry-ru
 must let nothing through.
 
 Every command that reaches the fake arm or gripper is judged by an **oracle that shares no code
-with** the safety layer (``safety.py``, ``safety_limits.py``, ``safety_checks.py``,
-``safety_gripper.py``), ``se3.py`` or ``kinematic_arm.py`` (it imports nothing from them):
+with** the safety layer (``safety/``: ``layer.py``, ``joint_path.py``, ``limits.py``,
+``checks.py``, ``gripper.py``), ``se3.py`` or ``kinematic_arm.py`` (it imports nothing from them):
 its own UR5 forward kinematics from the DH parameters, its own damped-least-squares IK (for the
 fake arm's joint state), its own axis-angle -> quaternion maths and tilt angles (an ``atan2``
 form, vectorised along joint paths), and its own
@@ -46,9 +46,9 @@ sees it. A received command is unsafe if:
 Run: ``python benchmarks/fuzz_safety.py`` (about 1-3 minutes on 2 cores); writes
 ``benchmarks/results/fuzz_safety.json`` with the machine description and the file of the layer
 under test (run as a script, it fuzzes the checkout it is in, not an installed one).
-``--safety-file PATH`` fuzzes another ``safety.py`` (e.g. an older revision, ``git show
-REV:csar_torchrl/envs/real/safety.py > /tmp/old_safety.py``) to check that the oracle catches
-its holes.
+``--safety-file PATH`` fuzzes another layer file (e.g. an older revision, ``git show
+REV:csar_torchrl/envs/real/safety/layer.py > /tmp/old_safety.py``, or ``REV:.../safety.py``
+before the safety sub-package) to check that the oracle catches its holes.
 """
 
 from __future__ import annotations
@@ -84,8 +84,8 @@ from tests.envs.real.hostile_inputs import (  # noqa: E402
 RESULTS = Path(__file__).resolve().parent / "results" / "fuzz_safety.json"
 #: the files of the layer under test (a change to any of them marks the recorded commit dirty)
 SAFETY_FILES = tuple(f"csar_torchrl/envs/real/{name}.py"
-                     for name in ("safety", "safety_limits", "safety_checks", "safety_gripper",
-                                  "se3"))
+                     for name in ("safety/layer", "safety/joint_path", "safety/limits",
+                                  "safety/checks", "safety/gripper", "se3"))
 
 # ============================================================================ the oracle
 # Nothing below imports csar_torchrl's safety, se3 or kinematics.
@@ -729,7 +729,7 @@ class Fuzzer:
 
 
 def _git_commit() -> str | None:
-    """HEAD, with ``+dirty`` when safety.py or this file differ from it."""
+    """HEAD, with ``+dirty`` when the safety layer's files or this file differ from it."""
     here = Path(__file__).resolve().parent
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
@@ -748,10 +748,15 @@ def load_safety(path: str | None):
         import csar_torchrl.envs.real.safety as mod
 
         return mod
-    # revisions before the envs/real split import the SE(3) maths under its old name
+    # revisions before the envs/real split import the SE(3) maths under its old name, and
+    # those before the safety sub-package its parts under theirs
     import csar_torchrl.envs.real.se3 as se3
 
     sys.modules.setdefault("csar_torchrl.envs.real.transforms", se3)
+    load_safety(None)  # the package and its parts
+    for part in ("limits", "checks", "gripper"):
+        sys.modules.setdefault(f"csar_torchrl.envs.real.safety_{part}",
+                               sys.modules[f"csar_torchrl.envs.real.safety.{part}"])
     spec = importlib.util.spec_from_file_location("safety_under_test", path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod  # dataclasses look their module up there
@@ -967,7 +972,8 @@ def main(argv=None) -> int:
     parser.add_argument("--n", type=int, default=50_000, help="commands to send")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--safety-file", default=None,
-                        help="fuzz this safety.py instead of the installed one")
+                        help="fuzz this safety layer file (safety/layer.py, or an old safety.py) "
+                             "instead of the installed one")
     parser.add_argument("--out", type=Path, default=None,
                         help="results JSON (default benchmarks/results/fuzz_safety.json; with "
                              "--safety-file nothing is written unless --out is given)")

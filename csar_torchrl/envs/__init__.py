@@ -14,7 +14,7 @@ from csar_torchrl import GYM_ID
 from csar_torchrl.envs.camera import CameraIntrinsics, CameraPose, PinholeCamera
 from csar_torchrl.envs.heightmap import Workspace, project_to_heightmap
 from csar_torchrl.envs.rewards import BinaryReward, GradedReward, make_reward
-from csar_torchrl.envs.sim_env import SimUR5Env
+from csar_torchrl.envs.sim.env import SimUR5Env
 from csar_torchrl.envs.suction_env import Heightmaps, PickOutcome, SuctionBackend, SuctionPickEnv
 
 __all__ = [

@@ -39,7 +39,7 @@ from gymnasium import spaces
 from tensordict import TensorDictBase
 
 from csar_torchrl import GYM_ID
-from csar_torchrl.envs.sim_env import SimUR5Env
+from csar_torchrl.envs.sim.env import SimUR5Env
 from csar_torchrl.envs.suction_env import PickOutcome
 
 __all__ = ["NO_DISTANCE", "SuctionPickGymEnv", "GYM_ID"]

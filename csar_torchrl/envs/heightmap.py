@@ -30,7 +30,15 @@ __all__ = [
     "fill_holes",
     "points_from_depth",
     "check_camera_sees_workspace",
+    "PAPER_WORKSPACE_SIZE",
+    "DEFAULT_WORKSPACE_CENTER",
 ]
+
+#: the paper's workspace side (metres): 224 heightmap pixels of 2 mm, the sim's and the real
+#: cell's default
+PAPER_WORKSPACE_SIZE = 0.448
+#: the default ``(x, y)`` of the workspace centre in the robot base frame (metres)
+DEFAULT_WORKSPACE_CENTER = (0.45, 0.0)
 
 
 @dataclass(frozen=True)

@@ -236,7 +236,8 @@ _POSITIVE = dict(lo=0, lo_open=True)
 
 def _real_env_kwargs() -> Kwargs:
     """``env.real``: RealUR5Env's keyword arguments, its option groups as sub-sections."""
-    from csar_torchrl.envs.real import RealUR5Env, backend_options
+    from csar_torchrl.envs.real import RealUR5Env
+    from csar_torchrl.envs.real.cell import backend_options
     from csar_torchrl.envs.real.real_env import _MOVED
 
     def options(cls: type, rules: dict[str, Rule]) -> Kwargs:

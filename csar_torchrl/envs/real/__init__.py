@@ -1,46 +1,52 @@
-"""The real UR5 environment: drivers, safety layer, calibration, simulated hardware.
+"""The real UR5 environment: drivers, safety layer, the cell, calibration, simulated hardware.
 
-- :class:`RealUR5Env` — the shared suction env over :class:`HardwareBackend` (its parts:
-  :mod:`~csar_torchrl.envs.real.tool_motion`, :mod:`~csar_torchrl.envs.real.pick`,
-  :mod:`~csar_torchrl.envs.real.bin_slots`, :mod:`~csar_torchrl.envs.real.placement`,
-  :mod:`~csar_torchrl.envs.real.reset_policy`); by default over
-  :class:`SimulatedHardware` (a PyBullet cell with a :class:`RealityGap`).
-- Interfaces: :class:`ArmDriver`, :class:`GripperDriver`, :class:`RGBDCamera`.
-- Drivers (hardware packages imported lazily; a missing one raises an ``ImportError`` naming
-  the extra): :class:`~csar_torchrl.envs.real.ur_arm.URRTDEArm` (``[ur]``),
-  :class:`~csar_torchrl.envs.real.epick.EPickSocketGripper`,
-  :class:`~csar_torchrl.envs.real.epick_modbus.EPickModbusGripper` (``[epick]``),
-  :class:`~csar_torchrl.envs.real.valve_gripper.ToolDigitalOutputGripper` (``[ur]``),
-  :class:`~csar_torchrl.envs.real.cameras.AzureKinectCamera` (``[kinect]``),
-  :class:`~csar_torchrl.envs.real.cameras.RealSenseCamera` (``[realsense]``),
-  :class:`~csar_torchrl.envs.real.cameras.ReplayCamera`.
-- :class:`SafetyLayer` / :class:`SafetyGripper` / :class:`SafetyLimits` /
-  :class:`UnsafeCommandError`.
-- The backend's options: :class:`PickOptions`, :class:`MotionOptions`, :class:`ResetOptions`,
-  :class:`RecoveryOptions`, :class:`CellObjects`
-  (:mod:`~csar_torchrl.envs.real.backend_options`).
-- :mod:`~csar_torchrl.envs.real.calibration` (``csar-calibrate``).
+- :class:`RealUR5Env` (:mod:`~csar_torchrl.envs.real.real_env`): the shared suction env over
+  :class:`HardwareBackend`; by default over :class:`SimulatedHardware` (a PyBullet cell with a
+  :class:`RealityGap`).
+- Interfaces every part codes against: :class:`ArmDriver`, :class:`GripperDriver`,
+  :class:`RGBDCamera`, :class:`HardwareSet`, the hardware errors
+  (:mod:`~csar_torchrl.envs.real.interfaces`); the SE(3) and UR5 kinematics maths
+  (:mod:`~csar_torchrl.envs.real.se3`).
+- :mod:`~csar_torchrl.envs.real.drivers`: the drivers (hardware packages imported lazily; a
+  missing one raises an ``ImportError`` naming the extra): :class:`URRTDEArm` (``[ur]``),
+  :class:`EPickSocketGripper`, :class:`EPickModbusGripper` (``[epick]``),
+  :class:`ToolDigitalOutputGripper` (``[ur]``), :class:`AzureKinectCamera` (``[kinect]``),
+  :class:`RealSenseCamera` (``[realsense]``), :class:`ReplayCamera`, :class:`StaticCamera`,
+  :class:`KinematicArm`.
+- :mod:`~csar_torchrl.envs.real.safety`: :class:`SafetyLayer` / :class:`SafetyGripper` /
+  :class:`SafetyLimits` / :class:`UnsafeCommandError`.
+- :mod:`~csar_torchrl.envs.real.cell`: :class:`HardwareBackend` and its parts (tool motion, the
+  pick, bin slots, free-spot placement, reset policies, :class:`RealHeightmapProjector`); the
+  backend's options :class:`PickOptions`, :class:`MotionOptions`, :class:`ResetOptions`,
+  :class:`RecoveryOptions`, :class:`CellObjects`.
+- :mod:`~csar_torchrl.envs.real.simulated`: :class:`SimulatedHardware`, :class:`RealityGap`.
+- :mod:`~csar_torchrl.envs.real.calibration`: the calibration file (:class:`CameraCalibration`).
+- :mod:`~csar_torchrl.envs.real.tools`: bring-up (``csar-bringup``) and the calibration
+  procedures (:class:`BoardSpec`, ``csar-calibrate``).
 """
 
-from csar_torchrl.envs.real.backend_options import (
+from csar_torchrl.envs.real.calibration import CameraCalibration
+from csar_torchrl.envs.real.cell import (
     CellObjects,
+    HardwareBackend,
     MotionOptions,
     PickOptions,
+    RealHeightmapProjector,
     RecoveryOptions,
     ResetOptions,
 )
-from csar_torchrl.envs.real.calibration import BoardSpec, CameraCalibration
-from csar_torchrl.envs.real.cameras import (
+from csar_torchrl.envs.real.drivers import (
     AzureKinectCamera,
+    EPickModbusGripper,
+    EPickSocketGripper,
+    KinematicArm,
     RealSenseCamera,
     ReplayCamera,
     StaticCamera,
+    ToolDigitalOutputGripper,
+    URRTDEArm,
     record_frames,
 )
-from csar_torchrl.envs.real.epick import EPickSocketGripper
-from csar_torchrl.envs.real.epick_modbus import EPickModbusGripper
-from csar_torchrl.envs.real.epick_server import EPickLoopbackServer
-from csar_torchrl.envs.real.hardware_backend import HardwareBackend
 from csar_torchrl.envs.real.interfaces import (
     ArmDriver,
     ArmMotionError,
@@ -56,15 +62,15 @@ from csar_torchrl.envs.real.interfaces import (
     RGBDFrame,
     RobotFaultError,
 )
-from csar_torchrl.envs.real.kinematic_arm import KinematicArm
 from csar_torchrl.envs.real.real_env import RealUR5Env
-from csar_torchrl.envs.real.real_heightmap import RealHeightmapProjector
-from csar_torchrl.envs.real.safety import SafetyLayer
-from csar_torchrl.envs.real.safety_gripper import SafetyGripper
-from csar_torchrl.envs.real.safety_limits import SafetyLimits, UnsafeCommandError
-from csar_torchrl.envs.real.sim_hardware import RealityGap, SimulatedHardware
-from csar_torchrl.envs.real.ur_arm import URRTDEArm
-from csar_torchrl.envs.real.valve_gripper import ToolDigitalOutputGripper
+from csar_torchrl.envs.real.safety import (
+    SafetyGripper,
+    SafetyLayer,
+    SafetyLimits,
+    UnsafeCommandError,
+)
+from csar_torchrl.envs.real.simulated import RealityGap, SimulatedHardware
+from csar_torchrl.envs.real.tools import BoardSpec
 
 __all__ = [
     "ArmDriver",
@@ -75,7 +81,6 @@ __all__ = [
     "CameraCalibration",
     "CameraError",
     "CellObjects",
-    "EPickLoopbackServer",
     "EPickModbusGripper",
     "EPickSocketGripper",
     "GripperDriver",

@@ -8,8 +8,8 @@
 
 Every concrete driver (ur_rtde, Robotiq EPick, Azure Kinect, RealSense, replay, simulated
 hardware) implements one of these; the environment never sees anything else. Arm commands from
-the environment always go through :class:`~csar_torchrl.envs.real.safety.SafetyLayer`, which is
-itself an :class:`ArmDriver` wrapping the real one.
+the environment always go through :class:`~csar_torchrl.envs.real.safety.layer.SafetyLayer`,
+which is itself an :class:`ArmDriver` wrapping the real one.
 
 Conventions: poses are UR poses ``[x, y, z, rx, ry, rz]`` (metres, rotation vector) in the robot
 base frame; joint vectors are 6 radians; speeds m/s (linear) or rad/s (joint); accelerations m/s^2
@@ -121,7 +121,7 @@ class ArmDriver(abc.ABC):
         """The active TCP in the flange frame ``[x, y, z, rx, ry, rz]`` (ur_rtde:
         ``getTCPOffset()``), or ``None`` when the driver cannot report it.
 
-        :class:`~csar_torchrl.envs.real.safety.SafetyLayer` checks joint moves at this TCP and
+        :class:`~csar_torchrl.envs.real.safety.layer.SafetyLayer` checks joint moves at this TCP and
         refuses every move once it changes; a driver returning ``None`` gets joint moves only
         with ``SafetyLimits(tcp_offset=...)``.
         """
@@ -231,8 +231,8 @@ class HardwareSet:
         home_pose: where the arm waits while the camera looks. ``None``: the arm's pose at
             start, only if it is verified safe (top-down, inside the safety box, above the
             travel height by ``home_clearance``; see
-            :class:`~csar_torchrl.envs.real.hardware_backend.HardwareBackend`), else construction
-            fails and asks for one.
+            :class:`~csar_torchrl.envs.real.cell.hardware_backend.HardwareBackend`), else
+            construction fails and asks for one.
         bin_slots: ``(x, y)`` put-down places outside the workspace.
         num_objects: objects in the cell (None: the env's ``num_objects``).
         object_radius: largest object footprint radius (metres; None: from the object size),
@@ -242,7 +242,7 @@ class HardwareSet:
         reseed: ``f(seed)`` that re-seeds a simulated cell's own randomness (layout, noise,
             calibration error) and returns its new calibration; ``None`` for a robot.
         safety_limits: the cell's own measured
-            :class:`~csar_torchrl.envs.real.safety_limits.SafetyLimits` (``None``:
+            :class:`~csar_torchrl.envs.real.safety.limits.SafetyLimits` (``None``:
             ``SafetyLimits.around`` the workspace). The env's ``safety_limits=`` wins over it.
     """
 
@@ -261,7 +261,7 @@ class HardwareSet:
 
 class HardwareSource(abc.ABC):
     """Something that builds the drivers of a cell for one workspace (a simulated cell:
-    :class:`~csar_torchrl.envs.real.sim_hardware.SimulatedHardware`).
+    :class:`~csar_torchrl.envs.real.simulated.hardware.SimulatedHardware`).
 
     :class:`~csar_torchrl.envs.real.real_env.RealUR5Env` takes one as ``hardware=``, checks that
     it was built for the env's workspace and uses its :meth:`hardware_set`; the caller keeps the

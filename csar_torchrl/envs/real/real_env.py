@@ -1,15 +1,15 @@
 """``RealUR5Env``: the shared suction env over a hardware backend that goes through safety.
 
 :class:`RealUR5Env` is :class:`~csar_torchrl.envs.suction_env.SuctionPickEnv` over a
-:class:`~csar_torchrl.envs.real.hardware_backend.HardwareBackend` (the drivers behind a safety
+:class:`~csar_torchrl.envs.real.cell.hardware_backend.HardwareBackend` (the drivers behind a safety
 layer; the pick, the recovery, the bin, the free-spot planner and the reset policy are its
 parts, see there); by default over
-:class:`~csar_torchrl.envs.real.sim_hardware.SimulatedHardware` (the simulated cell with a reality
-gap), so ``RealUR5Env()`` runs anywhere.
+:class:`~csar_torchrl.envs.real.simulated.hardware.SimulatedHardware` (the simulated cell with a
+reality gap), so ``RealUR5Env()`` runs anywhere.
 
 Reset ("reposition objects"): ``reset=ResetOptions(mode="robot")`` (default) picks each object
 back out of its bin slot and puts it down at a random free spot of the workspace
-(:mod:`~csar_torchrl.envs.real.reset_policy`, :mod:`~csar_torchrl.envs.real.placement`);
+(:mod:`~csar_torchrl.envs.real.cell.reset_policy`, :mod:`~csar_torchrl.envs.real.cell.placement`);
 ``"operator"`` asks a person (``operator_prompt``, default ``input()``) and waits; ``"none"``
 leaves the scene as it is.
 """
@@ -21,9 +21,10 @@ from pathlib import Path
 
 import torch
 
-from csar_torchrl.envs.heightmap import Workspace
+from csar_torchrl.envs.heightmap import DEFAULT_WORKSPACE_CENTER, PAPER_WORKSPACE_SIZE, Workspace
 from csar_torchrl.envs.objects import MAX_OBJECT_HEIGHT
-from csar_torchrl.envs.real.backend_options import (
+from csar_torchrl.envs.real.calibration import CameraCalibration
+from csar_torchrl.envs.real.cell.backend_options import (
     REAL_CUBE_SIZE,
     CellObjects,
     MotionOptions,
@@ -32,14 +33,12 @@ from csar_torchrl.envs.real.backend_options import (
     ResetOptions,
     as_options,
 )
-from csar_torchrl.envs.real.backend_options import RESET_MODES as RESET_MODES
-from csar_torchrl.envs.real.calibration import CameraCalibration
-from csar_torchrl.envs.real.hardware_backend import HardwareBackend
+from csar_torchrl.envs.real.cell.backend_options import RESET_MODES as RESET_MODES
+from csar_torchrl.envs.real.cell.hardware_backend import HardwareBackend
 from csar_torchrl.envs.real.interfaces import HardwareSet, HardwareSource
 from csar_torchrl.envs.real.interfaces import RobotFaultError as RobotFaultError
-from csar_torchrl.envs.real.safety_limits import SafetyLimits
+from csar_torchrl.envs.real.safety.limits import SafetyLimits
 from csar_torchrl.envs.rewards import RewardFn, make_reward, reward_measure
-from csar_torchrl.envs.sim_env import DEFAULT_WORKSPACE_CENTER, PAPER_WORKSPACE_SIZE
 from csar_torchrl.envs.suction_env import SuctionPickEnv
 
 # HardwareBackend, HardwareSet, RobotFaultError and RESET_MODES import from here too
@@ -67,20 +66,20 @@ _MOVED = {
 class RealUR5Env(SuctionPickEnv):
     """The real UR5 suction env: same keys, shapes and dtypes as :class:`SimUR5Env`.
 
-    ``RealUR5Env()`` runs over :class:`~csar_torchrl.envs.real.sim_hardware.SimulatedHardware`
+    ``RealUR5Env()`` runs over :class:`~csar_torchrl.envs.real.simulated.hardware.SimulatedHardware`
     (PyBullet cell with a reality gap, 1280x720 distorted Kinect-like camera, 6.5 cm cubes,
     binary reward, imperfect calibration). For a robot pass ``hardware=HardwareSet(...)`` (or
     use :meth:`from_robot`); :meth:`fast` is a small, quick configuration for training on a CPU.
 
     Keyword Args:
         hardware: ``None`` (build a simulated cell), a
-            :class:`~csar_torchrl.envs.real.sim_hardware.SimulatedHardware` (or any
+            :class:`~csar_torchrl.envs.real.simulated.hardware.SimulatedHardware` (or any
             :class:`~csar_torchrl.envs.real.interfaces.HardwareSource`; the caller keeps it, e.g.
             to read ground truth in tests) or a :class:`HardwareSet` of drivers.
         calibration: a :class:`CameraCalibration` or a path (overrides ``hardware``'s).
         heightmap_size, heightmap_resolution, workspace_size, workspace_center, table_height:
             the heightmap grid, as in ``SimUR5Env``.
-        reality_gap: a :class:`~csar_torchrl.envs.real.sim_hardware.RealityGap` or its scale
+        reality_gap: a :class:`~csar_torchrl.envs.real.simulated.gap.RealityGap` or its scale
             (simulated hardware only).
         object_set: the simulated cell's objects: ``"cubes"`` (default), ``"cylinders"``,
             ``"novel"``, ``"unseen"`` (the sim's sets, :mod:`csar_torchrl.envs.objects`);
@@ -92,10 +91,10 @@ class RealUR5Env(SuctionPickEnv):
         camera_resolution: simulated camera ``(width, height)``.
         safety_limits, dry_run: see :class:`HardwareBackend`.
         pick, motion, reset, recovery: the backend's
-            :class:`~csar_torchrl.envs.real.backend_options.PickOptions`,
-            :class:`~csar_torchrl.envs.real.backend_options.MotionOptions`,
-            :class:`~csar_torchrl.envs.real.backend_options.ResetOptions` and
-            :class:`~csar_torchrl.envs.real.backend_options.RecoveryOptions` (or dicts of
+            :class:`~csar_torchrl.envs.real.cell.backend_options.PickOptions`,
+            :class:`~csar_torchrl.envs.real.cell.backend_options.MotionOptions`,
+            :class:`~csar_torchrl.envs.real.cell.backend_options.ResetOptions` and
+            :class:`~csar_torchrl.envs.real.cell.backend_options.RecoveryOptions` (or dicts of
             their fields, as a hydra config gives them).
         reward: ``"binary"`` (default; the real robot has no ground-truth centre) or a callable.
         max_steps, max_consecutive_failures, empty_threshold, action_mask, device: as in
@@ -153,7 +152,7 @@ class RealUR5Env(SuctionPickEnv):
         if moved:
             fixes = "; ".join(f"{k}= is now {_MOVED[k]}" if k in _MOVED else f"{k}= is unknown"
                               for k in moved)
-            raise TypeError(f"RealUR5Env: {fixes} (csar_torchrl.envs.real.backend_options).")
+            raise TypeError(f"RealUR5Env: {fixes} (csar_torchrl.envs.real.cell.backend_options).")
         if reward_measure(make_reward(reward)) == "clearance":
             raise ValueError(
                 "reward='clearance' pays a pick by the rim's play on the top, which only a "
@@ -171,7 +170,7 @@ class RealUR5Env(SuctionPickEnv):
         )
         owned = None  # hardware built here is closed here if the env cannot be built
         if hardware is None:
-            from csar_torchrl.envs.real.sim_hardware import SimulatedHardware
+            from csar_torchrl.envs.real.simulated import SimulatedHardware
 
             hardware = owned = SimulatedHardware(
                 workspace, reality_gap=reality_gap, object_set=object_set,
@@ -276,11 +275,11 @@ class RealUR5Env(SuctionPickEnv):
         ``home_pose`` (UR pose, top-down, above the workspace) is where the arm waits while the
         camera looks; without it the arm's current pose is used only if verified safe (see
         :class:`HardwareBackend`), so a pose left behind by a fault never becomes home."""
-        from csar_torchrl.envs.real.cameras import AzureKinectCamera, RealSenseCamera
-        from csar_torchrl.envs.real.epick import EPickSocketGripper
-        from csar_torchrl.envs.real.epick_modbus import EPickModbusGripper
-        from csar_torchrl.envs.real.ur_arm import URRTDEArm
-        from csar_torchrl.envs.real.valve_gripper import ToolDigitalOutputGripper
+        from csar_torchrl.envs.real.drivers.cameras import AzureKinectCamera, RealSenseCamera
+        from csar_torchrl.envs.real.drivers.epick import EPickSocketGripper
+        from csar_torchrl.envs.real.drivers.epick_modbus import EPickModbusGripper
+        from csar_torchrl.envs.real.drivers.ur_arm import URRTDEArm
+        from csar_torchrl.envs.real.drivers.valve_gripper import ToolDigitalOutputGripper
 
         cams = {"kinect": AzureKinectCamera, "realsense": RealSenseCamera}
         grips = {

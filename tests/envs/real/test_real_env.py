@@ -23,15 +23,15 @@ from csar_torchrl.envs.real import (
     StaticCamera,
     UnsafeCommandError,
 )
-from csar_torchrl.envs.real.backend_options import RecoveryOptions, ResetOptions
 from csar_torchrl.envs.real.calibration import CameraCalibration
+from csar_torchrl.envs.real.cell.backend_options import RecoveryOptions, ResetOptions
 from csar_torchrl.envs.real.interfaces import (
     GripperDriver,
     GripperError,
     HardwareError,
     HardwareSet,
 )
-from csar_torchrl.envs.sim_env import SimUR5Env
+from csar_torchrl.envs.sim.env import SimUR5Env
 
 FAST_WS = Workspace.centered((0.45, 0.0), size=0.448, resolution=0.007)
 

@@ -11,7 +11,7 @@ import torch
 
 from csar_torchrl.envs.heightmap import Workspace
 from csar_torchrl.envs.real import RealityGap, RealUR5Env, RobotFaultError, SimulatedHardware
-from csar_torchrl.envs.real.backend_options import ResetOptions
+from csar_torchrl.envs.real.cell.backend_options import ResetOptions
 
 FAST_WS = Workspace.centered((0.45, 0.0), size=0.448, resolution=0.007)
 H = 64
