@@ -285,8 +285,8 @@ _FRACTION = dict(lo=0, hi=1, lo_open=True)
 
 
 def _csar_schema() -> dict[str, Any]:
-    from csar_torchrl.experiments.experiment import RESET_MODES
     from csar_torchrl.experiments.run_logger import LOGGER_BACKENDS
+    from csar_torchrl.training.runner import RESET_MODES
     from csar_torchrl.training.strategies import STRATEGIES, TOPOLOGIES
 
     return {

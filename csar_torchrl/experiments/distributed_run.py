@@ -51,35 +51,28 @@ import torch.distributed as dist
 from omegaconf import DictConfig, OmegaConf
 
 from csar_torchrl.consensus import ConsensusPeerError
+from csar_torchrl.experiments.build import (
+    build_run,
+    disagreement_op,
+    plain,
+    run_summary,
+    run_topology,
+)
 from csar_torchrl.experiments.distributed_rank import (
     DegradableMixer,
     RankCollectives,
     RankContext,
     rank_names,
 )
-from csar_torchrl.experiments.experiment import (
-    _plain,
-    build_agents,
-    ensure_pretrained,
-    make_env,
-    seed_everything,
-)
 from csar_torchrl.experiments.plotting import plot_run
+from csar_torchrl.experiments.pretrain import ensure_pretrained
 from csar_torchrl.experiments.run_checkpoint import RunCheckpointer
 from csar_torchrl.experiments.run_dir import write_json
-from csar_torchrl.experiments.run_logger import RunLogger
 from csar_torchrl.modules import resolve_precision
 from csar_torchrl.training.checkpoint import save_checkpoint
-from csar_torchrl.training.csar import CSARLoop, derive_seed
-from csar_torchrl.training.metrics import SuccessTracker, windowed_success
-from csar_torchrl.training.runner import (
-    Disagreement,
-    Runner,
-    StepLogLine,
-    instantiate_callbacks,
-    param_checksum,
-)
-from csar_torchrl.training.strategies import load_pretrained, make_topology
+from csar_torchrl.training.csar import derive_seed
+from csar_torchrl.training.metrics import windowed_success
+from csar_torchrl.training.runner import StepLogLine, param_checksum
 
 __all__ = [
     "EXIT_PEER_FAILURE",
@@ -125,7 +118,7 @@ class _HostActions:
 
 
 def _pretrain_cfg(cfg: DictConfig) -> DictConfig:
-    # experiment.train (which ensure_pretrained runs) reads these single-process keys.
+    # single_run.train (which ensure_pretrained runs) reads these single-process keys.
     out = copy.deepcopy(cfg)
     OmegaConf.set_struct(out, False)  # ensure_pretrained merges in keys of its own
     out.num_sim, out.parallel_envs, out.progress = 1, False, False
@@ -185,6 +178,22 @@ class DistributedCSARRun(RankCollectives):
     def _set_step(self, *, step: int, out: Any, runner: Any) -> None:
         self.step = step  # for the errors of the collectives (pre_step op of the runner)
 
+    def _rank_mixer(self, agents: list[Any], drives: list[set[str]], *, compare: bool,
+                    pre_info: dict[str, Any] | None) -> DegradableMixer:
+        """The mixer over every rank (``build_run``'s ``mixer``); with ``compare``, first checks
+        that every rank loaded the same pre-trained model."""
+        self.topology = run_topology(self.cfg, self.ctx.world_size,
+                                     real_index=self.cfg.get("real_rank") or 0)
+        self._net = agents[0].net
+        mixer = DegradableMixer(self, self._make_mixer())
+        if compare:
+            sums = self._gather_json("comparing pre-trained models", param_checksum(self._net))
+            if len(set(sums)) != 1:
+                raise ValueError(
+                    f"the ranks loaded different pre-trained models (checksums {sums}). Fix: "
+                    f"copy rank 0's pre-training cache ({pre_info['cache']}) to every machine.")
+        return mixer
+
     def run(self) -> dict[str, Any]:
         """Trains this rank's agent for ``total_steps`` CSAR iterations; returns its summary."""
         cfg, ctx = self.cfg, self.ctx
@@ -209,8 +218,8 @@ class DistributedCSARRun(RankCollectives):
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         self.log.addHandler(fh)
         # precision "auto" resolved once per rank and reported in its start line
-        real_overrides = _plain(cfg.get("real_agent") or {}) if self.name == "real" else {}
-        asked = {**_plain(cfg.agent), **real_overrides}.get("precision", "auto")
+        real_overrides = plain(cfg.get("real_agent") or {}) if self.name == "real" else {}
+        asked = {**plain(cfg.agent), **real_overrides}.get("precision", "auto")
         precision = resolve_precision(str(asked), self.device, log=False)
         self.log.info("start: attempt %d, rank %d/%d drives %s, backend %s, device %s, "
                       "precision %s%s, run %s", ctx.attempt, ctx.rank, ctx.world_size,
@@ -223,94 +232,53 @@ class DistributedCSARRun(RankCollectives):
         self.step = start
 
         # this rank's robot and agent; seeds derived from (seed, rank)
-        seed = derive_seed(int(cfg.seed), ctx.rank)
-        seed_everything(seed)
-        env_cfg = cfg.env.real if self.name == "real" else cfg.env.sim
-        factory = partial(make_env, env_cfg)
-        env = factory(derive_seed(seed, 0, start))
-        agent = build_agents(cfg, env.action_spec, 1, agent_overrides={
-            **real_overrides, "device": str(self.device), "precision": precision})[0]
-        if init_state is not None:
-            load_pretrained(agent, init_state)
-        topology = make_topology(cfg.consensus.topology, ctx.world_size,
-                                 real_index=cfg.get("real_rank") or 0,
-                                 weights=cfg.consensus.weights,
-                                 center_self_weight=cfg.consensus.get("center_self_weight"))
-        self.topology = topology
-        self._net = agent.net
-        mixer = DegradableMixer(self, self._make_mixer())
-        if init_state is not None:
-            sums = self._gather_json("comparing pre-trained models", param_checksum(agent.net))
-            if len(set(sums)) != 1:
-                raise ValueError(
-                    f"the ranks loaded different pre-trained models (checksums {sums}). Fix: "
-                    f"copy rank 0's pre-training cache ({pre_info['cache']}) to every machine.")
-        actor = agent if self.device.type == "cpu" else _HostActions(agent)
-        loop = CSARLoop([actor], envs=[env], names=[self.name], mixer=mixer,
-                        order=cfg.consensus.order, mix_every=int(cfg.consensus.every),
-                        env_factories=[factory])
-        window, threshold = int(cfg.metrics.window), float(cfg.metrics.threshold)
-        tracker = SuccessTracker([self.name], window=window, threshold=threshold)
-        runner = Runner(loop, agents=[agent], tracker=tracker, logger=None,
-                        checkpointer=self.checkpointer, total_steps=total,
-                        every=int(cfg.checkpoint.every),
-                        reset_envs=str(cfg.checkpoint.get("reset_envs", "rebuild")), seed=seed,
-                        mixer=mixer, on_checkpoint=lambda k: self.log.info("checkpoint step %d", k))
-        rng = None
-        if start > 0:
-            folder = self.checkpointer.path(start)
-            if not (folder / "state.pt").is_file():
-                raise FileNotFoundError(
-                    f"rank {ctx.rank} has no checkpoint {folder} (the step every rank holds). "
-                    "Fix: keep checkpoint.keep >= 2, or start a new run_dir.")
-            rng = runner.restore(self.checkpointer.load([agent], folder))
-        runner.logger = RunLogger(self.rank_dir, backend=cfg.logger.backend,
-                                  exp_name=cfg.logger.exp_name,
-                                  resume_step=start if self.resume else None)
-
-        runner.register_op("pre_step", self._set_step)
-        runner.register_op("step_log", Disagreement(
-            mixer, every=int(cfg.metrics.get("disagreement_every", 10))))
-        runner.register_op("post_step", StepLogLine(
-            self.log, self.name, every=int(cfg.get("log_every", 10)), total=total))
-        for dest, op in instantiate_callbacks(cfg.get("callbacks"), log=self.log, rank=ctx.rank,
-                                              attempt=ctx.attempt, names=[self.name]):
-            runner.register_op(dest, op)
-        runner.run(start, rng_state=rng)
-        loop.close()
-
+        if start > 0 and not (self.checkpointer.path(start) / "state.pt").is_file():
+            raise FileNotFoundError(
+                f"rank {ctx.rank} has no checkpoint {self.checkpointer.path(start)} (the step "
+                "every rank holds). Fix: keep checkpoint.keep >= 2, or start a new run_dir.")
+        parts = build_run(
+            cfg, names=[self.name], agent_of_env=[0], seed=derive_seed(int(cfg.seed), ctx.rank),
+            checkpointer=self.checkpointer,
+            resume_from=self.checkpointer.path(start) if start > 0 else None, total_steps=total,
+            log_dir=self.rank_dir, resume=self.resume, init_state=init_state,
+            agent_pins={"device": str(self.device), "precision": precision},
+            mixer=partial(self._rank_mixer, compare=init_state is not None, pre_info=pre_info),
+            actor=None if self.device.type == "cpu" else _HostActions, recover_from=(),
+            on_checkpoint=lambda k: self.log.info("checkpoint step %d", k),
+            ops=lambda parts: [
+                ("pre_step", self._set_step), ("step_log", disagreement_op(cfg, parts.mixer)),
+                ("post_step", StepLogLine(self.log, self.name,
+                                          every=int(cfg.get("log_every", 10)), total=total))],
+            log=self.log, callback_kwargs={"rank": ctx.rank, "attempt": ctx.attempt})
+        result = parts.run()
+        agent = parts.agents[0]
         save_checkpoint(self.rank_dir / "final.pt", {
             "agent": agent.state_dict(), "name": self.name, "rank": ctx.rank})
+        tracker = parts.tracker
         mine = {
             "rank": ctx.rank, "robot": self.name, "steps": tracker.steps(self.name),
             "history": [int(v) for v in tracker.history[self.name]],
             "final_success": tracker.rate(self.name),
             "steps_to_threshold": tracker.steps_to_threshold(self.name),
-            "param_checksum": param_checksum(agent.net), "num_mixes": loop.num_mixes,
+            "param_checksum": param_checksum(agent.net), "num_mixes": parts.loop.num_mixes,
             "resumed_from": start, "attempt": ctx.attempt, "wall_time_s": time.time() - t0,
             # per step, for the run's plot (null: no update that step)
-            **{k: [v if math.isfinite(v) else None for v in runner.curves.get(
+            **{k: [v if math.isfinite(v) else None for v in parts.runner.curves.get(
                 self.name, {}).get(k, [])] for k in ("loss", "epsilon")},
         }
         write_json(self.rank_dir / "metrics.json", mine)
         everyone = self._gather_json("gathering the summaries", mine)
-        summary = {
-            "strategy": "sim_and_real_distributed", "world_size": ctx.world_size,
-            "robots": [self.names[r] for r in self.members], "real_rank": cfg.get("real_rank"),
-            "dropped": list(self.dropped),
-            "main": "real" if "real" in self.names else self.names[0],
-            "num_sim": sum(self.names[r] != "real" for r in self.members),
-            "seed": int(cfg.seed),
-            "steps": total, "window": window, "threshold": threshold,
-            "topology": cfg.consensus.topology, "order": cfg.consensus.order,
-            "backend": self.backend, "resumed_from": start, "attempt": ctx.attempt,
-            "history": {e["robot"]: e["history"] for e in everyone},
-            "final_success": {e["robot"]: e["final_success"] for e in everyone},
-            "steps_to_threshold": {e["robot"]: e["steps_to_threshold"] for e in everyone},
-            "param_checksum": [e["param_checksum"] for e in everyone],
-            "num_mixes": loop.num_mixes, "run_dir": str(self.run_dir),
-            "wall_time_s": time.time() - t0,
-        }
+        window, threshold = int(cfg.metrics.window), float(cfg.metrics.threshold)
+        main = "real" if "real" in self.names else self.names[0]
+        summary = run_summary(
+            parts, cfg, strategy="sim_and_real_distributed", main=main, seed=int(cfg.seed),
+            run_dir=self.run_dir, t0=t0, mixes=True, steps=total,
+            stopped_early=result.stopped_early,
+            per_robot={e["robot"]: e for e in everyone},
+            param_checksums=[e["param_checksum"] for e in everyone],
+            world_size=ctx.world_size, robots=[self.names[r] for r in self.members],
+            real_rank=cfg.get("real_rank"), dropped=list(self.dropped), backend=self.backend,
+            attempt=ctx.attempt)
         if pre_info is not None:
             summary["pretrained"] = pre_info
         if dist.get_rank(self.group) == 0:
@@ -319,7 +287,7 @@ class DistributedCSARRun(RankCollectives):
             summary["plot"] = str(plot_run(
                 curves, self.run_dir / "plots" / "success.png", threshold=threshold,
                 title=f"distributed CSAR, {ctx.world_size} ranks, seed {cfg.seed}",
-                highlight=summary["main"], window=window,
+                highlight=main, window=window,
                 loss={e["robot"]: e["loss"] for e in everyone},
                 epsilon={e["robot"]: e["epsilon"] for e in everyone}))
             write_json(self.run_dir / "metrics.json", summary)
@@ -328,6 +296,7 @@ class DistributedCSARRun(RankCollectives):
         self._collective("final barrier", dist.barrier)
         dist.destroy_process_group()
         return summary
+
 
 def _flush_logs(log: logging.Logger) -> None:
     for h in log.handlers:

@@ -15,6 +15,7 @@ and reads no run folder or config):
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -23,17 +24,29 @@ from typing import Any
 
 import numpy as np
 import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
 from tensordict.nn import TensorDictModuleBase
+from torchrl.data import Categorical
 from torchrl.envs.utils import RandomPolicy
 
+from csar_torchrl.experiments.build import env_section, make_env
+from csar_torchrl.experiments.plotting import eval_table_figure, plot_frozen_vs_online, save_figure
 from csar_torchrl.experiments.run_dir import write_json
-from csar_torchrl.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from csar_torchrl.modules import D4Average, QMapFilter, SealFilter, make_q_actor
+from csar_torchrl.training.checkpoint import (
+    CheckpointError,
+    capture_rng_state,
+    load_checkpoint,
+    restore_rng_state,
+    save_checkpoint,
+)
 from csar_torchrl.training.evaluate import HELDOUT_SEED_BASE, evaluate_policy
 from csar_torchrl.training.metrics import perfect_policy_band
+from csar_torchrl.training.strategies import robot_layout
 
 __all__ = [
     "FrozenEvalHook",
-    "FrozenLevelMeasure",
     "cell_rim_radius",
     "eval_table_figure",
     "evaluate_cells",
@@ -58,8 +71,6 @@ POLICY_DIR = "policies"
 
 # ----------------------------------------------------------------------------- runs
 def _run_config(run_dir: Path):
-    from omegaconf import OmegaConf
-
     path = run_dir / "config.yaml"
     if not path.is_file():
         raise FileNotFoundError(
@@ -96,8 +107,6 @@ def kept_policy_steps(run_dir: str | os.PathLike, robot: str = "real") -> list[i
 def _agent_state(run_dir: Path, cfg, robot: str, step: int | None) -> dict[str, Any]:
     if step is None:
         return load_final_agent_state(run_dir, robot)
-    from csar_torchrl.training.strategies import robot_layout
-
     kept = policy_path(run_dir, robot, step)
     if kept.is_file():  # the policy a frozen evaluation scored at that step (step 0: the start)
         return load_checkpoint(kept)
@@ -151,10 +160,6 @@ def load_policy(
         >>> # actor = load_policy("runs/csar/2026-01-01_12-00-00", "real")
         >>> # td = actor(env.reset()); env.step(td)
     """
-    from hydra.utils import instantiate
-
-    from csar_torchrl.modules import D4Average, QMapFilter, SealFilter, make_q_actor
-
     run_dir = Path(run_dir)
     cfg = _run_config(run_dir)
     state = _agent_state(run_dir, cfg, robot, step)
@@ -176,11 +181,9 @@ def load_policy(
     if q_filter != 1:
         net = QMapFilter(net, kernel=q_filter, mode=q_filter_mode).eval()
     if seal_rim_radius is not None:
-        section = cfg.env.real if robot == "real" else cfg.env.sim
+        section = env_section(cfg, robot)
         net = SealFilter(net, rim_radius=seal_rim_radius, margin=seal_margin,
                          heightmap_resolution=float(section.heightmap_resolution)).eval()
-    from torchrl.data import Categorical
-
     n = int(state["config"]["num_actions"])
     actor = make_q_actor(net, action_spec=Categorical(n, device=device),
                          use_action_mask=bool(state["config"].get("use_action_mask", False)))
@@ -189,10 +192,6 @@ def load_policy(
 
 def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_BASE):
     """The eval env of a cell: the run's ``env.sim`` / ``env.real`` with ``object_set``."""
-    from omegaconf import OmegaConf
-
-    from csar_torchrl.experiments.experiment import make_env
-
     kind = "real" if robot == "real" else "sim"
     if kind not in cfg.env:
         raise ValueError(f"the config has no env.{kind} section; cells are 'sim' or 'real'.")
@@ -207,42 +206,6 @@ def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_
         section.pop("seal", None)  # a training cup (e.g. the real one's) leaves the cell as it is
         section.pop("reward_map", None)  # the sim's privileged training signal, not an input
     return make_env(section, seed)
-
-
-class FrozenLevelMeasure:
-    """``measure(agent)``: the agent's frozen greedy success on held-out sim scenes, the
-    success a pre-training level is measured by (``pretrain.level_measure: frozen``).
-
-    The agent acts greedily with its online network (the one ``load_pretrained`` hands on)
-    on ``num_scenes x picks_per_scene`` picks of the ``object_set`` cell of ``cfg.env.sim``,
-    the same scenes at every call, from held-out seed stream ``seed_stream`` (1: a validation
-    stream, apart from the frozen evaluations' stream 0).
-
-    Args:
-        cfg: the pre-training config (its ``env.sim`` section).
-
-    Keyword Args:
-        object_set, num_scenes, picks_per_scene, seed_stream: the cell and its picks.
-    """
-
-    def __init__(self, cfg, *, object_set: str = "cubes", num_scenes: int = 10,
-                 picks_per_scene: int = 5, seed_stream: int = 1) -> None:
-        self.cfg, self.object_set = cfg, str(object_set)
-        self.num_scenes, self.picks_per_scene = int(num_scenes), int(picks_per_scene)
-        self.seed_stream = int(seed_stream)
-        self._env = None
-
-    def __call__(self, agent: Any) -> float:
-        if self._env is None:
-            self._env = make_eval_env(self.cfg, "sim", self.object_set)
-        return evaluate_policy(agent, self._env, num_scenes=self.num_scenes,
-                               picks_per_scene=self.picks_per_scene,
-                               seed_stream=self.seed_stream).success_rate
-
-    def close(self) -> None:
-        if self._env is not None:
-            self._env.close()
-            self._env = None
 
 
 def cell_rim_radius(env) -> float:
@@ -424,8 +387,6 @@ class FrozenEvalHook:
         self._bands: dict[str, Any] = {}  # robot -> the perfect-policy band of its schedule
         old = self.run_dir / "frozen_eval.json"
         if old.is_file():  # a resumed run: keep the evaluations before the resume point
-            import json
-
             prev = json.loads(old.read_text()).get("history", {})
             self.history.update({r: list(prev.get(r, [])) for r in self.robots})
 
@@ -450,8 +411,6 @@ class FrozenEvalHook:
     def __call__(self, *, step: int, loop: Any, tracker: Any) -> dict[str, float]:
         if not self.due(step):
             return {}
-        from csar_torchrl.training.checkpoint import capture_rng_state, restore_rng_state
-
         rng = capture_rng_state()
         scalars: dict[str, float] = {}
         try:
@@ -524,7 +483,7 @@ class FrozenEvalHook:
     def _write(self, tracker: Any) -> None:
         write_json(self.run_dir / "frozen_eval.json",
                    {**self.summary(), "history": self.history})
-        _plot_frozen_vs_online(self.history, {r: tracker.curve(r) for r in self.robots},
+        plot_frozen_vs_online(self.history, {r: tracker.curve(r) for r in self.robots},
                                self.run_dir / "plots" / "frozen_vs_online.png",
                                threshold=self.threshold, bands=self._bands)
 
@@ -551,92 +510,12 @@ def make_eval_hook(cfg, run_dir: str | os.PathLike) -> FrozenEvalHook | None:
         seed_stream=int(fe.get("seed_stream", 0)))
 
 
-def eval_table_figure(table: Mapping[str, Mapping[str, Mapping[str, Any]]], *,
-                      threshold: float = 0.8):
-    """The figure of :func:`plot_eval_table`: grouped bars, one group per cell, Wilson 95 % bars.
-
-    Every bar carries a marker at its rate and the rate written above it, so a rate of 0 (a
-    bar of no height) still shows; the legend (one entry per policy) sits under the axes.
-
-    Examples:
-        >>> fig = eval_table_figure({"csar": {"real/cubes": {"success": 0.0,
-        ...                                                  "wilson95": [0.0, 0.2]}}})
-        >>> fig.axes[0].get_legend().get_texts()[0].get_fontsize() >= 9
-        True
-    """
-    from csar_torchrl.experiments.plotting import LEGEND_FONTSIZE, _pyplot
-
-    plt = _pyplot()
-    cells = list(dict.fromkeys(c for row in table.values() for c in row))
-    names = list(table)
-    fig, ax = plt.subplots(figsize=(max(8, 1.6 * len(cells)), 4.8), dpi=110)
-    width = 0.8 / max(len(names), 1)
-    for k, name in enumerate(names):
-        rate = np.array([table[name].get(c, {}).get("success", np.nan) for c in cells])
-        ci = np.array([table[name].get(c, {}).get("wilson95", [np.nan, np.nan]) for c in cells])
-        x = np.arange(len(cells)) + (k - (len(names) - 1) / 2) * width
-        ax.bar(x, rate, width, yerr=[rate - ci[:, 0], ci[:, 1] - rate], capsize=2,
-                      label=name, color=f"C{k % 10}", edgecolor="k", lw=0.5)
-        ax.plot(x, rate, ls="none", marker="o", ms=6, mfc=f"C{k % 10}", mec="k", mew=0.8,
-                zorder=4)  # a bar of height 0 still shows (coloured as its policy)
-        for xi, r, hi in zip(x, rate, ci[:, 1], strict=True):
-            if np.isfinite(r):
-                ax.text(xi, (hi if np.isfinite(hi) else r) + 0.015, f"{r:.2f}", ha="center",
-                        va="bottom", fontsize=7 if len(names) > 4 else 8, rotation=90)
-    ax.axhline(threshold, color="k", ls="--", lw=0.8)
-    ax.axhline(0.0, color="k", lw=0.6)
-    ax.set_xticks(np.arange(len(cells)), cells)
-    ax.set(ylabel="frozen greedy success (Wilson 95 %)", ylim=(-0.04, 1.18))
-    ax.legend(fontsize=LEGEND_FONTSIZE, ncol=min(len(names), 4), loc="upper center",
-              bbox_to_anchor=(0.5, -0.1), frameon=False)
-    fig.tight_layout()
-    return fig
-
-
 def plot_eval_table(table: Mapping[str, Mapping[str, Mapping[str, Any]]],
                     path: str | os.PathLike, *, threshold: float = 0.8) -> Path:
     """Grouped bars of :func:`evaluate_cells`' results as a PNG (:func:`eval_table_figure`)."""
-    from csar_torchrl.experiments.plotting import _save
-
-    return _save(eval_table_figure(table, threshold=threshold), path)
+    return save_figure(eval_table_figure(table, threshold=threshold), path)
 
 
 #: the success of a uniformly random pick assumed for the perfect-policy band (the random
 #: baseline on the simulated real cell's cubes: 0.04, README)
 NULL_RANDOM_SUCCESS = 0.05
-
-
-def _plot_frozen_vs_online(history, curves, path: Path, *, threshold: float,
-                           bands: Mapping[str, Any] | None = None) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(history), figsize=(6 * len(history), 4.8), dpi=110,
-                             squeeze=False)
-    for ax, (robot, hist) in zip(axes[0], history.items(), strict=True):
-        y = np.asarray(curves[robot], dtype=float)
-        band = (bands or {}).get(robot)
-        if band is not None:  # where the epsilon schedule alone puts a perfect policy
-            lo, hi = band
-            ax.fill_between(np.arange(1, lo.size + 1), lo, hi, color="0.85", lw=0,
-                            label="online: a perfect policy, same epsilon (10-90 %)")
-        ax.plot(np.arange(1, y.size + 1), y, color="0.5", lw=1.2, label="online windowed")
-        cells = list(hist[-1]["cells"]) if hist else []
-        for cell in cells:
-            points = [e for e in hist if cell in e["cells"]]  # end-only sets: one point
-            steps = [e["step"] for e in points]
-            rate = np.array([e["cells"][cell]["success"] for e in points])
-            ci = np.array([e["cells"][cell]["wilson95"] for e in points])
-            ax.errorbar(steps, rate, yerr=[rate - ci[:, 0], ci[:, 1] - rate], marker="o",
-                        capsize=3, label=f"frozen greedy {cell}")
-        ax.axhline(threshold, color="k", ls="--", lw=0.8)
-        ax.set(title=robot, xlabel="training step", ylabel="suction success", ylim=(-0.02, 1.02))
-        ax.legend(fontsize=9, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2,
-                  frameon=False)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path

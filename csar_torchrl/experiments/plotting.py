@@ -5,10 +5,20 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-__all__ = ["LEGEND_FONTSIZE", "plot_bars", "plot_run", "plot_seed_curves", "run_figure"]
+__all__ = [
+    "LEGEND_FONTSIZE",
+    "eval_table_figure",
+    "plot_bars",
+    "plot_frozen_vs_online",
+    "plot_run",
+    "plot_seed_curves",
+    "run_figure",
+    "save_figure",
+]
 
 
 def _pyplot():
@@ -167,7 +177,8 @@ def run_figure(
     return fig
 
 
-def _save(fig, path: str | os.PathLike) -> Path:
+def save_figure(fig, path: str | os.PathLike) -> Path:
+    """Writes ``fig`` as ``path`` (its folder created), closes it, returns the path."""
     plt = _pyplot()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -206,7 +217,7 @@ def plot_run(
         >>> p.stat().st_size > 0
         True
     """
-    return _save(run_figure(curves, loss=loss, epsilon=epsilon, frozen=frozen,
+    return save_figure(run_figure(curves, loss=loss, epsilon=epsilon, frozen=frozen,
                             threshold=threshold, window=window, title=title,
                             highlight=highlight), path)
 
@@ -298,6 +309,80 @@ def plot_bars(
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def eval_table_figure(table: Mapping[str, Mapping[str, Mapping[str, Any]]], *,
+                      threshold: float = 0.8):
+    """Grouped bars of an eval table (``frozen_eval.plot_eval_table``), Wilson 95 % bars.
+
+    Every bar carries a marker at its rate and the rate written above it, so a rate of 0 (a
+    bar of no height) still shows; the legend (one entry per policy) sits under the axes.
+
+    Examples:
+        >>> fig = eval_table_figure({"csar": {"real/cubes": {"success": 0.0,
+        ...                                                  "wilson95": [0.0, 0.2]}}})
+        >>> fig.axes[0].get_legend().get_texts()[0].get_fontsize() >= 9
+        True
+    """
+    plt = _pyplot()
+    cells = list(dict.fromkeys(c for row in table.values() for c in row))
+    names = list(table)
+    fig, ax = plt.subplots(figsize=(max(8, 1.6 * len(cells)), 4.8), dpi=110)
+    width = 0.8 / max(len(names), 1)
+    for k, name in enumerate(names):
+        rate = np.array([table[name].get(c, {}).get("success", np.nan) for c in cells])
+        ci = np.array([table[name].get(c, {}).get("wilson95", [np.nan, np.nan]) for c in cells])
+        x = np.arange(len(cells)) + (k - (len(names) - 1) / 2) * width
+        ax.bar(x, rate, width, yerr=[rate - ci[:, 0], ci[:, 1] - rate], capsize=2,
+                      label=name, color=f"C{k % 10}", edgecolor="k", lw=0.5)
+        ax.plot(x, rate, ls="none", marker="o", ms=6, mfc=f"C{k % 10}", mec="k", mew=0.8,
+                zorder=4)  # a bar of height 0 still shows (coloured as its policy)
+        for xi, r, hi in zip(x, rate, ci[:, 1], strict=True):
+            if np.isfinite(r):
+                ax.text(xi, (hi if np.isfinite(hi) else r) + 0.015, f"{r:.2f}", ha="center",
+                        va="bottom", fontsize=7 if len(names) > 4 else 8, rotation=90)
+    ax.axhline(threshold, color="k", ls="--", lw=0.8)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xticks(np.arange(len(cells)), cells)
+    ax.set(ylabel="frozen greedy success (Wilson 95 %)", ylim=(-0.04, 1.18))
+    ax.legend(fontsize=LEGEND_FONTSIZE, ncol=min(len(names), 4), loc="upper center",
+              bbox_to_anchor=(0.5, -0.1), frameon=False)
+    fig.tight_layout()
+    return fig
+
+
+def plot_frozen_vs_online(history, curves, path: Path, *, threshold: float,
+                           bands: Mapping[str, Any] | None = None) -> Path:
+    """Online windowed success and the frozen greedy evaluations of each robot, one panel
+    each (``bands``: robot -> the perfect-policy band under the same epsilon schedule)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(history), figsize=(6 * len(history), 4.8), dpi=110,
+                             squeeze=False)
+    for ax, (robot, hist) in zip(axes[0], history.items(), strict=True):
+        y = np.asarray(curves[robot], dtype=float)
+        band = (bands or {}).get(robot)
+        if band is not None:  # where the epsilon schedule alone puts a perfect policy
+            lo, hi = band
+            ax.fill_between(np.arange(1, lo.size + 1), lo, hi, color="0.85", lw=0,
+                            label="online: a perfect policy, same epsilon (10-90 %)")
+        ax.plot(np.arange(1, y.size + 1), y, color="0.5", lw=1.2, label="online windowed")
+        cells = list(hist[-1]["cells"]) if hist else []
+        for cell in cells:
+            points = [e for e in hist if cell in e["cells"]]  # end-only sets: one point
+            steps = [e["step"] for e in points]
+            rate = np.array([e["cells"][cell]["success"] for e in points])
+            ci = np.array([e["cells"][cell]["wilson95"] for e in points])
+            ax.errorbar(steps, rate, yerr=[rate - ci[:, 0], ci[:, 1] - rate], marker="o",
+                        capsize=3, label=f"frozen greedy {cell}")
+        ax.axhline(threshold, color="k", ls="--", lw=0.8)
+        ax.set(title=robot, xlabel="training step", ylabel="suction success", ylim=(-0.02, 1.02))
+        ax.legend(fontsize=9, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2,
+                  frameon=False)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
     return path

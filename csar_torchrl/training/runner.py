@@ -1,6 +1,6 @@
 """The one outer training loop: a CSAR iteration per step, then logging, callbacks, checkpoints.
 
-:class:`Runner` is used by every strategy of :func:`~csar_torchrl.experiments.experiment.train`
+:class:`Runner` is used by every strategy of :func:`~csar_torchrl.experiments.single_run.train`
 (sim-only pre-training included) and by each rank of
 :class:`~csar_torchrl.experiments.distributed_run.DistributedCSARRun`. One step::
 
@@ -16,11 +16,12 @@
 Ops are registered with :meth:`Runner.register_op` under one of :data:`DESTINATIONS` (the
 names follow TorchRL's ``Trainer.register_op``); each is called as ``op(step=, out=, runner=)``
 (``out`` is ``None`` for ``pre_step``). Recipes add their own ops from a config list
-``callbacks`` (see :func:`instantiate_callbacks`).
+``callbacks``, built by the application
+(:func:`csar_torchrl.experiments.callbacks.instantiate_callbacks`).
 
 Determinism: at step 0 and at every boundary the envs are reset with seeds derived from
 ``(seed, robot, step)`` before the RNG states are captured, so a run resumed from a checkpoint
-replays the same steps as an uninterrupted one (see :mod:`csar_torchrl.experiments.experiment`).
+replays the same steps as an uninterrupted one (see :mod:`csar_torchrl.experiments.build`).
 """
 
 from __future__ import annotations
@@ -29,13 +30,14 @@ import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 
 from csar_torchrl.training.checkpoint import capture_rng_state, restore_rng_state
 
 __all__ = [
+    "Checkpointer",
     "DESTINATIONS",
     "RESET_MODES",
     "Disagreement",
@@ -44,7 +46,6 @@ __all__ = [
     "RunResult",
     "Runner",
     "StepLogLine",
-    "instantiate_callbacks",
     "param_checksum",
 ]
 
@@ -52,6 +53,17 @@ RESET_MODES = ("rebuild", "reseed", "none")
 DESTINATIONS = ("pre_step", "step_log", "post_step")
 
 Op = Callable[..., Any]
+
+
+class Checkpointer(Protocol):
+    """What :class:`Runner` needs of its checkpointer: one atomic save per checkpoint step.
+
+    :class:`~csar_torchrl.experiments.run_checkpoint.RunCheckpointer` (run folders, manifests,
+    ``LATEST``, fallback) implements it.
+    """
+
+    def save(self, step: int, state: dict[str, Any], agents: list[Any]) -> Any:
+        """Writes ``state`` and every agent's replay as checkpoint ``step``."""
 
 
 def param_checksum(net: torch.nn.Module) -> float:
@@ -88,7 +100,7 @@ class Runner:
         tracker: a :class:`~csar_torchrl.training.metrics.SuccessTracker` over the robots.
         logger: anything with ``log(scalars, step)`` (a
             :class:`~csar_torchrl.experiments.run_logger.RunLogger`).
-        checkpointer: a :class:`~csar_torchrl.experiments.run_checkpoint.RunCheckpointer`.
+        checkpointer: a :class:`Checkpointer` (``save(step, state, agents)``).
         total_steps: the last step.
         every: checkpoint (and env reset) period in steps.
         reset_envs: ``"rebuild"``, ``"reseed"`` or ``"none"`` (no resets; a physical robot).
@@ -117,7 +129,7 @@ class Runner:
         agents: Sequence[Any],
         tracker: Any,
         logger: Any,
-        checkpointer: Any,
+        checkpointer: Checkpointer,
         total_steps: int,
         every: int,
         reset_envs: str,
@@ -311,52 +323,3 @@ class StepLogLine:
             self.log.info("step %d/%d: success rate %.2f, loss %.4g, eps %.2f", step,
                           self.total, runner.tracker.rate(self.name), o["loss"], o["epsilon"])
         return False
-
-
-def instantiate_callbacks(specs: Sequence[Any] | None, **kwargs: Any) -> list[tuple[str, Op]]:
-    """The ops of a config's ``callbacks`` list, as ``(destination, op)`` pairs.
-
-    Each entry is a hydra node ``{_target_: dotted.path, ...}`` instantiated with ``kwargs``
-    (e.g. ``rank``, ``attempt``, ``log``) added; the object made is the op, registered at its
-    ``dest`` attribute (default ``"post_step"``). This is how tests inject faults into a run
-    without any fault code in the library.
-
-    Raises:
-        ValueError: an entry without ``_target_`` or with an unknown ``dest``.
-
-    Examples:
-        >>> instantiate_callbacks([{"_target_": "csar_torchrl.training.runner.GroupRates",
-        ...                         "names": ["sim0"]}])[0][0]
-        'post_step'
-    """
-    from hydra.utils import instantiate
-
-    out = []
-    for spec in specs or ():
-        if not isinstance(spec, Mapping) or "_target_" not in spec:
-            raise ValueError(
-                f"callbacks entry {spec!r} is not a hydra node. Fix: "
-                "callbacks=[{_target_: my.module.MyOp, ...}] (called as op(step=, out=, runner=)).")
-        op = instantiate(spec, **_accepted(spec["_target_"], kwargs))
-        dest = getattr(op, "dest", "post_step")
-        if dest not in DESTINATIONS:
-            raise ValueError(f"callback {spec['_target_']}: dest {dest!r} is not one of "
-                             f"{DESTINATIONS}.")
-        out.append((dest, op))
-    return out
-
-
-def _accepted(target: str, kwargs: Mapping[str, Any]) -> dict[str, Any]:
-    """The entries of ``kwargs`` that ``target``'s constructor takes (by name or ``**kw``)."""
-    import inspect
-
-    from hydra.utils import get_object
-
-    try:
-        sig = inspect.signature(get_object(target))
-    except (TypeError, ValueError):
-        return {}
-    params = sig.parameters
-    if any(p.kind is p.VAR_KEYWORD for p in params.values()):
-        return dict(kwargs)
-    return {k: v for k, v in kwargs.items() if k in params}

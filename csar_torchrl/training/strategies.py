@@ -1,4 +1,4 @@
-"""The paper's training strategies (section IV) and the pre-trained-model cache.
+"""The paper's training strategies (section IV): their robots, consensus graph and start.
 
 =================  ===========================================================================
 strategy           robots (env -> agent)                              consensus
@@ -12,18 +12,15 @@ strategy           robots (env -> agent)                              consensus
                    al., NeurIPS 2021)
 =================  ===========================================================================
 
-Pre-trained models are saved once per pre-training configuration in a cache folder
-(``<cache_dir>/<key>/level_0.50.pt``; ``key`` hashes everything that changes pre-training: sim
-env, net, agent, seed, window, checkpoint period) and reused by every run and ablation.
+Pre-trained models are saved once per pre-training configuration in a cache folder and reused by
+every run and ablation (:mod:`csar_torchrl.experiments.pretrain`); :func:`load_pretrained` loads
+one into an agent.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 __all__ = [
@@ -31,7 +28,6 @@ __all__ = [
     "RobotLayout",
     "load_pretrained",
     "make_topology",
-    "pretrain_key",
     "robot_layout",
 ]
 
@@ -122,21 +118,6 @@ def make_topology(
     if kind == "empty":
         return Topology.empty(m)
     raise ValueError(f"topology must be one of {TOPOLOGIES}, got {kind!r}.")
-
-
-def pretrain_key(parts: Mapping[str, Any]) -> str:
-    """A short stable hash of the configuration that determines a pre-training run.
-
-    Examples:
-        >>> pretrain_key({"a": 1}) == pretrain_key({"a": 1}) != pretrain_key({"a": 2})
-        True
-    """
-    blob = json.dumps(parts, sort_keys=True, default=str).encode()
-    return hashlib.sha256(blob).hexdigest()[:12]
-
-
-def level_path(cache: Path, level: float) -> Path:
-    return Path(cache) / f"level_{float(level):.2f}.pt"
 
 
 def load_pretrained(agent: Any, state: Mapping[str, Any]) -> None:

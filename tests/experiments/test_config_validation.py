@@ -309,11 +309,12 @@ def test_min_heightmap_size_is_what_the_nets_train_on():
 @pytest.mark.parametrize("override, message", REPRODUCTIONS[:1] + REPRODUCTIONS[5:6])
 def test_invalid_config_writes_no_pretraining_cache(tmp_path, monkeypatch, override, message):
     """run_experiment refuses before the run folder, the pre-training cache or an env exist."""
+    import csar_torchrl.experiments.build as build
     import csar_torchrl.experiments.experiment as experiment
 
     built = []
-    real_make_env = experiment.make_env
-    monkeypatch.setattr(experiment, "make_env",
+    real_make_env = build.make_env
+    monkeypatch.setattr(build, "make_env",
                         lambda *a, **kw: built.append(a) or real_make_env(*a, **kw))
     cfg = _compose("csar", "preset=smoke", override, f"runs_root={tmp_path}/runs",
                    f"pretrain.cache_dir={tmp_path}/pre")

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from csar_torchrl.experiments import plotting, train
-from csar_torchrl.experiments.frozen_eval import FrozenEvalHook, eval_table_figure
-from csar_torchrl.experiments.plotting import LEGEND_FONTSIZE, run_figure
+from csar_torchrl.experiments.frozen_eval import FrozenEvalHook
+from csar_torchrl.experiments.plotting import LEGEND_FONTSIZE, eval_table_figure, run_figure
 from csar_torchrl.experiments.studies import compose_csar_config
 
 REPO = Path(__file__).resolve().parents[2]

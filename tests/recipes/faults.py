@@ -3,7 +3,7 @@
     callbacks=[{_target_:tests.recipes.faults.FaultInjection,kill_rank:1,at_step:8}]
 
 The run instantiates it with its ``rank``, torchrun ``attempt`` and ``log``
-(:func:`csar_torchrl.training.runner.instantiate_callbacks`); nothing of it is in the library.
+(:func:`csar_torchrl.experiments.callbacks.instantiate_callbacks`); nothing of it is in the library.
 """
 
 from __future__ import annotations

@@ -240,7 +240,7 @@ def test_local_exploration_config_keys_and_pretraining_cache_key():
 
     from omegaconf import OmegaConf
 
-    from csar_torchrl.experiments.experiment import _pretrain_parts, build_agents
+    from csar_torchrl.experiments import build_agents, pretrain_key
 
     cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "recipes" / "config" / "csar"
                          / "config.yaml")
@@ -249,11 +249,7 @@ def test_local_exploration_config_keys_and_pretraining_cache_key():
     assert cfg.agent.explore_local_fraction == 0.5
     assert cfg.real_agent.explore_local_fraction == 0.0
     off = OmegaConf.merge(cfg, {"agent": {"explore_local_fraction": 0.0}})
-    old = OmegaConf.create(OmegaConf.to_container(off))
-    del old.agent["explore_local_fraction"], old.agent["explore_local_sigma"]
-    # off: the pre-training caches written before the option are reused
-    assert _pretrain_parts(off) == _pretrain_parts(old)
-    assert _pretrain_parts(cfg) != _pretrain_parts(off)
+    assert pretrain_key(cfg) != pretrain_key(off)  # another exploration, another pre-training
     (agent,) = build_agents(cfg, fake_suction_env(H).action_spec, 1)
     assert agent.exploration_module.local_fraction == 0.5
     assert agent.exploration_module.local_sigma == cfg.agent.explore_local_sigma
@@ -310,18 +306,18 @@ def test_dense_reward_config_keys_and_pretraining_cache_key():
 
     from omegaconf import OmegaConf
 
-    from csar_torchrl.experiments.experiment import _pretrain_parts, build_agents
+    from csar_torchrl.experiments import build_agents, pretrain_key
     from csar_torchrl.objectives import DenseRewardDQNLoss
 
     cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "recipes" / "config" / "csar"
                          / "config.yaml")
     cfg.net.heightmap_size = H
     assert cfg.agent.dense_reward_weight == 0.0  # off by default: the paper's loss
-    old = OmegaConf.create(OmegaConf.to_container(cfg))
-    del old.agent["dense_reward_weight"]
-    assert _pretrain_parts(cfg) == _pretrain_parts(old)  # the caches before the option
+    left_out = OmegaConf.create(OmegaConf.to_container(cfg))
+    del left_out.agent["dense_reward_weight"]
+    assert pretrain_key(cfg) == pretrain_key(left_out)  # stated at its default = left out
     on = OmegaConf.merge(cfg, {"agent": {"dense_reward_weight": 1.0}})
-    assert _pretrain_parts(on) != _pretrain_parts(cfg)
+    assert pretrain_key(on) != pretrain_key(cfg)
     (agent,) = build_agents(on, fake_suction_env(H).action_spec, 1)
     assert isinstance(agent.loss_module, DenseRewardDQNLoss)
     (plain,) = build_agents(cfg, fake_suction_env(H).action_spec, 1)
@@ -337,7 +333,7 @@ def test_a_refinement_grows_on_a_start_pretrained_without_one():
 
     from omegaconf import OmegaConf
 
-    from csar_torchrl.experiments.experiment import _pretrain_parts, _pretraining_config
+    from csar_torchrl.experiments.pretrain import pretrain_key, pretrain_spec
     from csar_torchrl.training import load_pretrained
 
     env = fake_suction_env(H)
@@ -366,15 +362,14 @@ def test_a_refinement_grows_on_a_start_pretrained_without_one():
     cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "recipes" / "config" / "csar"
                          / "config.yaml")
     assert not cfg.pretrain.net and "refine_width" not in cfg.net  # off by default
-    old = _pretraining_config(cfg)  # the default's pre-training (pretrain.env_sim merged in)
     on = OmegaConf.merge(cfg, {"net": {"refine_width": 16}})
-    assert _pretrain_parts(_pretraining_config(on)) != _pretrain_parts(old)  # another cache
+    assert pretrain_key(on) != pretrain_key(cfg)  # another cache
     grow = OmegaConf.merge(on, {"pretrain": {"net": {"refine_width": 0}}})
-    assert _pretraining_config(grow).net.refine_width == 0 and grow.net.refine_width == 16
-    assert _pretrain_parts(_pretraining_config(grow)) == _pretrain_parts(old)  # the same cache
+    assert pretrain_spec(grow)["net"]["refine_width"] == 0 and grow.net.refine_width == 16
+    assert pretrain_key(grow) == pretrain_key(cfg)  # the default's cache
     # dense labels for CSAR's sims only: the pre-training turns the map and the loss off
     dense = OmegaConf.merge(grow, {"env": {"sim": {"reward_map": True}},
                                    "agent": {"dense_reward_weight": 1.0},
                                    "pretrain": {"env_sim": {"reward_map": False},
                                                 "agent": {"dense_reward_weight": 0.0}}})
-    assert _pretrain_parts(_pretraining_config(dense)) == _pretrain_parts(old)
+    assert pretrain_key(dense) == pretrain_key(cfg)

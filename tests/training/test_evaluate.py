@@ -404,40 +404,41 @@ def test_load_policy_deploys_the_averaged_network_where_the_run_kept_one(tmp_pat
 
 
 def test_pretrain_env_sim_overrides_the_pretraining_scenes_alone(tmp_path):
-    from csar_torchrl.experiments.experiment import _pretrain_parts, _pretraining_config
+    from csar_torchrl.experiments.pretrain import pretrain_key, pretrain_spec
 
     cfg = compose_csar_config(CSAR_CONFIG, preset="smoke")
     OmegaConf.set_struct(cfg, True)  # as hydra hands it over
     cfg.pretrain.net = {}
     assert cfg.pretrain.env_sim.object_set == cfg.env.sim.object_set  # smoke: a no-op override
-    assert _pretraining_config(cfg) is cfg  # none: the cache keys stay what they were
+    key = pretrain_key(cfg)
+    cfg.pretrain.env_sim = {}
+    assert pretrain_key(cfg) == key  # a no-op override is no override
     cfg.pretrain.env_sim = {"object_set": "cubes", "footprint_scale": None}  # null, absent key
     cfg.pretrain.net = {"variant": "lite"}
-    assert _pretraining_config(cfg) is cfg
+    assert pretrain_key(cfg) == key
     cfg.pretrain.env_sim = {"object_set": "cubes+stepped", "footprint_scale": [1.0, 1.5]}
-    pre = _pretraining_config(cfg)
-    assert pre.env.sim.object_set == "cubes+stepped"
-    assert list(pre.env.sim.footprint_scale) == [1.0, 1.5]
+    pre = pretrain_spec(cfg)["env_sim"]
+    assert pre["object_set"] == "cubes+stepped" and pre["footprint_scale"] == [1.0, 1.5]
     assert cfg.env.sim.object_set != "cubes+stepped"  # CSAR's sim agents keep env.sim
     assert "footprint_scale" not in cfg.env.sim
-    assert _pretrain_parts(pre) != _pretrain_parts(cfg)  # another pre-training, another cache
+    assert pretrain_key(cfg) != key  # another pre-training, another cache
 
 
 def test_a_null_pretrain_override_pretrains_on_the_cache_of_a_config_without_the_key():
-    from csar_torchrl.experiments.experiment import _pretrain_parts, _pretraining_config
+    from csar_torchrl.experiments.pretrain import pretrain_key, pretrain_spec
 
     base = compose_csar_config(CSAR_CONFIG, preset="smoke")
     twin = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=[
         "+env.sim.seal.rim_radius=0.013", "+env.sim.footprint_scale=1.5",
         "+pretrain.env_sim.seal=null", "+pretrain.env_sim.footprint_scale=null"])
     OmegaConf.set_struct(twin, True)  # as hydra hands it over
-    pre = _pretraining_config(twin)
-    assert "seal" not in pre.env.sim and "footprint_scale" not in pre.env.sim
+    pre = pretrain_spec(twin)["env_sim"]  # the env's own defaults for the removed keys
+    assert pre["seal"] is None and pre["footprint_scale"] == 1.0
     assert twin.env.sim.seal.rim_radius == 0.013  # CSAR's sim agents keep their cup
-    assert _pretrain_parts(pre) == _pretrain_parts(base)  # the start without the keys, reused
-    assert _pretrain_parts(_pretraining_config(compose_csar_config(
-        CSAR_CONFIG, preset="smoke", overrides=["+env.sim.seal.rim_radius=0.013"]))
-    ) != _pretrain_parts(base)  # without the null, the cup is part of the pre-training
+    assert pretrain_key(twin) == pretrain_key(base)  # the start without the keys, reused
+    assert pretrain_key(compose_csar_config(
+        CSAR_CONFIG, preset="smoke", overrides=["+env.sim.seal.rim_radius=0.013"])
+    ) != pretrain_key(base)  # without the null, the cup is part of the pre-training
 
 
 def test_cell_rim_radius_reads_each_simulated_cells_cup_and_refuses_other_envs():
@@ -461,14 +462,14 @@ def test_cell_rim_radius_reads_each_simulated_cells_cup_and_refuses_other_envs()
 
 
 def test_pretrain_window_sets_the_level_window_of_the_pretraining_alone():
-    from csar_torchrl.experiments.experiment import _pretrain_parts, _pretraining_config
+    from csar_torchrl.experiments.pretrain import pretrain_key, pretrain_spec
 
     base = compose_csar_config(CSAR_CONFIG, preset="smoke")
-    assert base.pretrain.window is None and _pretraining_config(base) is base  # the old caches
+    assert base.pretrain.window is None  # null: the level is measured over metrics.window
+    assert pretrain_spec(base)["window"] == base.metrics.window
     wide = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=["pretrain.window=50"])
-    pre = _pretraining_config(wide)
-    assert pre.metrics.window == 50 and wide.metrics.window == base.metrics.window
-    assert _pretrain_parts(pre)["window"] == 50 and _pretrain_parts(pre) != _pretrain_parts(base)
+    assert pretrain_spec(wide)["window"] == 50 and wide.metrics.window == base.metrics.window
+    assert pretrain_key(wide) != pretrain_key(base)
 
 
 def test_porous_cells_defeat_the_depth_heuristic_not_the_oracle():
@@ -553,7 +554,7 @@ def test_frozen_pretraining_levels_measure_every_k_steps_and_leave_training_unch
 
     import numpy as np
 
-    from csar_torchrl.training.strategies import level_path
+    from csar_torchrl.experiments.single_run import level_path
 
     cfg = _standin_cfg(tmp_path)
     calls = []
@@ -580,8 +581,12 @@ def test_frozen_pretraining_levels_measure_every_k_steps_and_leave_training_unch
 
 
 def test_a_frozen_pretraining_level_is_greedy_success_on_held_out_sim_scenes(tmp_path):
-    from csar_torchrl.experiments.experiment import _pretrain_parts, ensure_pretrained
-    from csar_torchrl.experiments.frozen_eval import FrozenLevelMeasure
+    from csar_torchrl.experiments.pretrain import (
+        FrozenLevelMeasure,
+        ensure_pretrained,
+        pretrain_key,
+        pretrain_spec,
+    )
 
     cfg = _standin_cfg(tmp_path)
     cfg.pretrain.cache_dir = str(tmp_path / "cache")
@@ -589,8 +594,8 @@ def test_a_frozen_pretraining_level_is_greedy_success_on_held_out_sim_scenes(tmp
     frozen = OmegaConf.merge(cfg, {"pretrain": {"level_measure": "frozen", "frozen": {
         "every": 2, "num_scenes": 2, "picks_per_scene": 2}}})
     # its own cache: a level that means another thing never reuses an online one
-    assert "level_measure" in _pretrain_parts(frozen)
-    assert "level_measure" not in _pretrain_parts(cfg)
+    assert pretrain_spec(frozen)["pretrain"]["level_measure"] == "frozen"
+    assert pretrain_key(frozen) != pretrain_key(cfg)
     measure = FrozenLevelMeasure(frozen, num_scenes=2, picks_per_scene=2)
     agent = PixelDQNAgent(SuctionNet("lite", heightmap_size=32, lite_stride=4),
                           action_spec=fake_suction_env(32).action_spec)

@@ -232,7 +232,7 @@ def test_config_key_agent_precision_reaches_the_agents(monkeypatch):
 
     from omegaconf import OmegaConf
 
-    from csar_torchrl.experiments.experiment import _pretrain_parts, build_agents
+    from csar_torchrl.experiments import build_agents, pretrain_key
 
     root = Path(__file__).resolve().parents[2] / "recipes" / "config"
     for recipe in ("csar", "csar_distributed", "pretrain_sim"):
@@ -242,10 +242,11 @@ def test_config_key_agent_precision_reaches_the_agents(monkeypatch):
     cfg.agent.precision = "bf16"
     (agent,) = build_agents(cfg, fake_suction_env(H).action_spec, 1)
     assert agent.precision == "bf16" and agent.config["precision"] == "bf16"
-    # pre-training caches: an fp32 run keeps the key it had before agent.precision existed
+    # pre-training caches: the resolved precision is part of the key ("auto" on a CPU without
+    # native bf16 is fp32, and so is the agent's default "auto" when the key is left out)
     monkeypatch.setattr(precision_mod, "_cpu_flags", lambda: set())
-    old = OmegaConf.merge(cfg, {"agent": {"precision": "fp32"}})
-    del old.agent["precision"]
-    keys = {p: _pretrain_parts(OmegaConf.merge(cfg, {"agent": {"precision": p}}))
+    left_out = OmegaConf.merge(cfg, {"agent": {"precision": "fp32"}})
+    del left_out.agent["precision"]
+    keys = {p: pretrain_key(OmegaConf.merge(cfg, {"agent": {"precision": p}}))
             for p in ("fp32", "auto", "bf16")}
-    assert keys["fp32"] == keys["auto"] == _pretrain_parts(old) != keys["bf16"]
+    assert keys["fp32"] == keys["auto"] == pretrain_key(left_out) != keys["bf16"]

@@ -6,10 +6,11 @@ from __future__ import annotations
 import pytest
 
 from csar_torchrl.experiments import RunCheckpointer
+from csar_torchrl.experiments.callbacks import instantiate_callbacks
 from csar_torchrl.experiments.run_logger import RunLogger
 from csar_torchrl.training import load_checkpoint
 from csar_torchrl.training.metrics import SuccessTracker
-from csar_torchrl.training.runner import Runner, instantiate_callbacks
+from csar_torchrl.training.runner import Runner
 
 
 class _Loop:
