@@ -374,7 +374,7 @@ def seal_agreement(runs, cfg, margins, cells, seed_stream) -> dict:
     and of scenes where no cell had the room asked for (the filter kept the roomiest cells)."""
     from csar_torchrl.experiments.frozen_eval import make_eval_env
     from csar_torchrl.modules import DepthHeuristicPolicy, flat_top_distance
-    from csar_torchrl.training.evaluate import GroundTruthOracle, heldout_scene_seeds
+    from csar_torchrl.training.evaluate import cell_ground_truth, heldout_scene_seeds
 
     out = {}
     heuristic = DepthHeuristicPolicy()
@@ -383,7 +383,7 @@ def seal_agreement(runs, cfg, margins, cells, seed_stream) -> dict:
             cell = f"{robot}/{object_set}"
             env = make_eval_env(cfg, robot, object_set)
             try:
-                truth, rim = GroundTruthOracle(env), cell_rim_radius(env)
+                truth, rim = cell_ground_truth(env), cell_rim_radius(env)
                 plain = {r.name: load_policy(r, "real") for r in runs}
                 filtered = {(r.name, m): load_policy(r, "real", seal_rim_radius=rim,
                                                      seal_margin=m)
@@ -510,7 +510,7 @@ def kinds(args) -> None:
     """
     from csar_torchrl.experiments.frozen_eval import HELDOUT_SEED_BASE, make_eval_env
     from csar_torchrl.modules import DepthHeuristicPolicy
-    from csar_torchrl.training.evaluate import GroundTruthOracle
+    from csar_torchrl.training.evaluate import cell_ground_truth
 
     if args.run:
         runs, cfg = _finished_runs(args.run)
@@ -534,7 +534,7 @@ def kinds(args) -> None:
         for sc in range(args.scenes):
             env = make_eval_env(cfg, robot, args.object_set, seed=HELDOUT_SEED_BASE + sc)
             td = env.reset()
-            truth = GroundTruthOracle(env)
+            truth = cell_ground_truth(env)
             ok, tops = truth.sealable(), truth.object_tops()
             for name, pol in policies.items():
                 with torch.no_grad():
@@ -595,7 +595,7 @@ def misses(args) -> None:
     """
     from csar_torchrl.experiments.frozen_eval import make_eval_env
     from csar_torchrl.modules import DepthHeuristicPolicy
-    from csar_torchrl.training.evaluate import GroundTruthOracle, _act, heldout_scene_seeds
+    from csar_torchrl.training.evaluate import act_greedy, cell_ground_truth, heldout_scene_seeds
 
     runs, cfg = _finished_runs(args.run)
     policies = {f"csar real (frozen), {r.name}": load_policy(r, "real") for r in runs}
@@ -603,7 +603,7 @@ def misses(args) -> None:
     out: dict[str, dict] = {}
     for name, pol in policies.items():
         env = make_eval_env(cfg, args.robot, args.object_set)
-        truth = GroundTruthOracle(env)
+        truth = cell_ground_truth(env)
         world, ws, rim = truth._world, env.workspace, truth._seal.rim_radius
         w = ws.shape[1]
         picks = []
@@ -611,7 +611,7 @@ def misses(args) -> None:
             env.set_seed(seed)
             td, failed = env.reset(), set()
             for _ in range(CELLS["picks_per_scene"]):
-                td = _act(pol, td)
+                td = act_greedy(pol, td)
                 action = int(td["action"])
                 i, j = divmod(action, w)
                 tops, sealable = truth.object_tops(), truth.sealable()

@@ -97,6 +97,12 @@ class SuctionBackend(abc.ABC):
     the reward a pick at each cell would earn now (ground truth; see
     :meth:`csar_torchrl.envs.sim.PyBulletBackend.reward_map`). :class:`SuctionPickEnv`
     ``(reward_map=True)`` emits it as an observation and refuses a backend without it.
+
+    Optional, for simulated cells only: ``ground_truth() ->``
+    :class:`~csar_torchrl.envs.sim.ground_truth.GroundTruth`, the cell's object tops and
+    sealable cells (for the ground-truth oracle and the failure split of a frozen evaluation;
+    :meth:`csar_torchrl.envs.sim.PyBulletBackend.ground_truth`, and a simulated hardware cell's
+    through the hardware backend). A backend without a simulated world has none (or ``None``).
     """
 
     #: The heightmap grid; ``workspace.shape`` is the observation size.

@@ -41,7 +41,11 @@ from csar_torchrl.training.checkpoint import (
     restore_rng_state,
     save_checkpoint,
 )
-from csar_torchrl.training.evaluate import HELDOUT_SEED_BASE, evaluate_policy
+from csar_torchrl.training.evaluate import (
+    HELDOUT_SEED_BASE,
+    cell_ground_truth,
+    evaluate_policy,
+)
 from csar_torchrl.training.metrics import perfect_policy_band
 from csar_torchrl.training.strategies import robot_layout
 
@@ -209,20 +213,18 @@ def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_
 
 
 def cell_rim_radius(env) -> float:
-    """The rim radius (metres) of the cup a simulated cell picks with: ``SimUR5Env``'s
-    ``SealCheck``, or the seal rule of a ``RealUR5Env`` over simulated hardware. A real robot's
-    is its cup's datasheet value (the simulated real cell's: 0.013).
+    """The rim radius (metres) of the cup a simulated cell picks with (its ground truth's:
+    ``SimUR5Env``'s ``SealCheck``, or the seal rule of a ``RealUR5Env`` over simulated
+    hardware). A real robot's is its cup's datasheet value (the simulated real cell's: 0.013).
 
     Raises:
         ValueError: ``env`` is not a simulated cell.
     """
-    backend = getattr(env, "backend", None)
-    seal = getattr(backend, "seal", None) or getattr(
-        getattr(getattr(backend, "gripper", None), "cell", None), "seal", None)
-    if seal is None:
-        raise ValueError(f"{type(env).__name__} is not a simulated cell: pass the cup's rim "
-                         "radius (metres) instead, e.g. seal_rim_radius=0.013.")
-    return float(seal.rim_radius)
+    try:
+        return cell_ground_truth(env).rim_radius
+    except ValueError as err:
+        raise ValueError(f"{err} Pass the cup's rim radius (metres) instead, e.g. "
+                         "seal_rim_radius=0.013.") from None
 
 
 def evaluate_cells(

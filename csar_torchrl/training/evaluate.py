@@ -36,7 +36,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -49,6 +48,8 @@ __all__ = [
     "EvalResult",
     "GroundTruthOracle",
     "PickRecord",
+    "act_greedy",
+    "cell_ground_truth",
     "evaluate_policy",
     "heldout_scene_seeds",
     "is_heldout_seed",
@@ -180,7 +181,9 @@ class EvalResult:
 
 
 # ----------------------------------------------------------------------------- policies
-def _act(policy: Any, td: TensorDictBase) -> TensorDictBase:
+def act_greedy(policy: Any, td: TensorDictBase) -> TensorDictBase:
+    """``td`` with ``policy``'s greedy ``"action"``: an agent's ``act(td, explore=False)``, any
+    other TensorDict policy under deterministic exploration."""
     if hasattr(policy, "act"):  # a PixelDQNAgent: greedy, BatchNorm in eval mode
         return policy.act(td, explore=False)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -251,7 +254,7 @@ def evaluate_policy(
     if module is not None:
         module.eval()
     w = int(env.observation_spec["depth_heightmap"].shape[-1])
-    truth = GroundTruthOracle(env) if ground_truth else None
+    truth = cell_ground_truth(env) if ground_truth else None
     result = EvalResult()
     try:
         for scene, seed in enumerate(seeds):
@@ -261,7 +264,7 @@ def evaluate_policy(
                 td = env.reset()
                 failed: set[int] = set()
                 for k in range(picks_per_scene):
-                    td = _act(policy, td)
+                    td = act_greedy(policy, td)
                     if avoid_failed_radius > 0 and failed:
                         _avoid(td, failed, w, avoid_failed_radius)
                     action = int(td.get("action"))
@@ -303,84 +306,48 @@ def _avoid(td: TensorDictBase, failed: set[int], width: int, radius: float) -> N
         td.set("action", values.argmax().to(action.dtype).reshape(action.shape))
 
 
+def cell_ground_truth(env: Any) -> Any:
+    """The ground truth of a simulated cell: its backend's optional ``ground_truth()``
+    (:class:`~csar_torchrl.envs.sim.ground_truth.GroundTruth`: object tops, sealable cells).
+
+    Raises:
+        ValueError: the backend simulates no world (a real robot, a test double).
+    """
+    backend = getattr(env, "backend", None)
+    method = getattr(backend, "ground_truth", None)
+    if not callable(method):
+        raise ValueError(
+            f"the ground truth needs a simulated cell (SimUR5Env or RealUR5Env over "
+            f"SimulatedHardware); {type(backend).__name__} has no ground truth."
+        )
+    return method()
+
+
 class GroundTruthOracle(TensorDictModuleBase):
     """The most central truly sealable cell, from the simulator's ground truth.
 
     Reads the simulated world behind ``env`` (a ``SimUR5Env``, or a ``RealUR5Env`` over
-    simulated hardware): the cells a cup of the cell's rim radius seals on
-    (:meth:`~csar_torchrl.envs.sim.world.PyBulletWorld.sealable_cells`), then the one farthest
-    from any unsealable cell (distance transform). An upper bound for any policy on that cell;
-    its failures are the cell's seal failures and heightmap errors.
+    simulated hardware) through :func:`cell_ground_truth`: the cells a cup of the cell's rim
+    radius seals on, then the one farthest from any unsealable cell (distance transform). An
+    upper bound for any policy on that cell; its failures are the cell's seal failures and
+    heightmap errors.
 
     Args:
         env: the env whose world it reads (the policy then acts on that env only).
+
+    Raises:
+        ValueError: ``env`` is not a simulated cell.
     """
 
     def __init__(self, env: Any) -> None:
         super().__init__()
-        backend = getattr(env, "backend", None)
-        if hasattr(backend, "world"):  # the sim
-            self._world, seal = backend.world, backend.seal
-        elif hasattr(getattr(backend, "gripper", None), "cell"):  # simulated hardware
-            self._world, seal = backend.gripper.cell.world, backend.gripper.cell.seal
-        else:
-            raise ValueError(
-                f"GroundTruthOracle needs a simulated cell (SimUR5Env or RealUR5Env over "
-                f"SimulatedHardware); {type(backend).__name__} has no ground truth."
-            )
-        self._seal = seal
-        self._workspace = env.workspace
+        self.truth = cell_ground_truth(env)
         self.in_keys = ["depth_heightmap"]
         self.out_keys = ["action"]
 
-    def top_bodies(self) -> np.ndarray:
-        """int64 ``[H, W]``: the object whose top each cell's centre lies on now (``-1``: none;
-        porous ones included)."""
-        return self._world.sealable_bodies(rim_radius=1e-5, flatness_tolerance=1.0,
-                                           rim_points=3, workspace=self._workspace,
-                                           include_porous=True)
-
-    def on_object(self) -> np.ndarray:
-        """bool ``[H, W]``: the cells whose centre lies on an object's top now."""
-        return self.top_bodies() >= 0
-
-    def on_porous(self, tops: np.ndarray | None = None) -> np.ndarray:
-        """bool ``[H, W]``: the cells whose centre lies on a porous object's top now
-        (``tops``: a :meth:`top_bodies` map already cast)."""
-        tops = self.top_bodies() if tops is None else tops
-        return np.isin(tops, sorted(self._world.porous_ids()))
-
-    def object_tops(self) -> dict[int, tuple[str, np.ndarray]]:
-        """Each object in the workspace: ``body -> (kind, bool [H, W] cells on its top)``.
-
-        ``kind`` is the object's :class:`~csar_torchrl.envs.objects.ObjectSpec` kind (``"cube"``,
-        ``"l_shape"``, ``"stepped"``, ...); objects hidden from the camera have no cells and are
-        left out.
-        """
-        out, tops = {}, self.top_bodies()
-        for body in self._world.objects_in_workspace():
-            mask = tops == body
-            if mask.any():
-                spec = self._world.object_specs[body]
-                out[int(body)] = (str(spec.meta.get("kind", spec.name.split("_")[0])), mask)
-        return out
-
-    def sealable(self) -> np.ndarray:
-        """bool ``[H, W]``: the cells the cell's cup seals on now."""
-        return self._world.sealable_cells(
-            rim_radius=self._seal.rim_radius, flatness_tolerance=self._seal.flatness_tolerance,
-            rim_points=self._seal.rim_points, workspace=self._workspace)
-
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        ok = self.sealable()
-        h, w = ok.shape
-        if ok.any():
-            dist = cv2.distanceTransform(np.pad(ok, 1).astype(np.uint8), cv2.DIST_L2,
-                                         cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
-            index = int(np.argmax(dist))
-        else:
-            index = (h // 2) * w + w // 2
+        index = self.truth.most_central_sealable()
         device = tensordict.get(self.in_keys[0]).device
         tensordict.set(self.out_keys[0], torch.tensor(index, dtype=torch.int64, device=device))
         return tensordict
@@ -400,3 +367,4 @@ def make_baselines(names: Sequence[str] = ("random", "heuristic", "oracle")
     if unknown:
         raise ValueError(f"unknown baselines {unknown}; choose from {sorted(factories)}.")
     return {n: factories[n] for n in names}
+

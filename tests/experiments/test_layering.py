@@ -1,12 +1,19 @@
-"""The package layering: the library never imports the application, consensus stays generic.
+"""The package layering of docs/layout.md, every rule of it, read from the source.
 
-Read from the source with ``ast`` (every ``import`` and ``from ... import``, function-level lazy
-imports and relative imports included), so nothing is imported to check it.
+* no library package imports ``csar_torchrl.experiments`` (the application);
+* ``consensus/`` imports nothing from ``envs``, ``modules`` or ``training``;
+* ``envs/`` knows nothing of ``training``;
+* ``training/`` does not import hydra (the runner takes ops already built);
+* no import circle between the modules of ``csar_torchrl``.
+
+Read with ``ast`` (every ``import`` and ``from ... import``, function-level lazy imports and
+relative imports included), so nothing is imported to check it.
 """
 
 from __future__ import annotations
 
 import ast
+from collections.abc import Mapping
 from pathlib import Path
 
 import pytest
@@ -14,7 +21,9 @@ import pytest
 PKG = Path(__file__).resolve().parents[2] / "csar_torchrl"
 LIBRARY = ("training", "consensus", "envs", "modules", "data", "objectives")
 # what each library package must never import (besides csar_torchrl.experiments)
-FORBIDDEN = {"consensus": ("csar_torchrl.envs", "csar_torchrl.modules", "csar_torchrl.training")}
+FORBIDDEN = {"consensus": ("csar_torchrl.envs", "csar_torchrl.modules", "csar_torchrl.training"),
+             "envs": ("csar_torchrl.training",),
+             "training": ("hydra",)}
 
 
 def imported_modules(source: str, module: str) -> set[str]:
@@ -92,3 +101,97 @@ def test_the_package_root_never_imports_the_application():
     for path in (PKG / "__init__.py", PKG / "atomic_io.py"):
         names = imported_modules(path.read_text(), _module_of(path))
         assert not _hits(names, ("csar_torchrl.experiments",)), path
+
+
+# ----------------------------------------------------------------------------- no circle
+def _modules() -> dict[str, Path]:
+    """Every module of the package by its import name (a package by its own name)."""
+    out = {}
+    for path in sorted(PKG.rglob("*.py")):
+        parts = path.relative_to(PKG.parent).with_suffix("").parts
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return out
+
+
+def import_edges(source: str, module: str, modules: Mapping[str, object], *,
+                 is_package: bool = False) -> set[str]:
+    """The modules of ``modules`` that ``source`` (module ``module``) imports, anywhere in it.
+
+    ``from a import b`` is an edge to ``a.b`` when that is a module, else to ``a`` (``b`` is a
+    name of ``a``: ``a`` must have run first); ``import a.b`` is an edge to ``a.b``. A package's
+    own parents are imported before it in any case, so they are edges only through names.
+    """
+    package = module.split(".") if is_package else module.split(".")[:-1]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[:len(package) - node.level + 1]
+                name = ".".join(base + ([node.module] if node.module else []))
+            else:
+                name = node.module or ""
+            targets = [f"{name}.{a.name}" if f"{name}.{a.name}" in modules else name
+                       for a in node.names]
+        else:
+            continue
+        for target in targets:
+            while target and target not in modules:  # a name inside a module
+                target = target.rpartition(".")[0]
+            if target and target != module:
+                found.add(target)
+    return found
+
+
+def find_cycle(graph: Mapping[str, set[str]]) -> list[str] | None:
+    """One import circle of ``graph`` (``[a, b, ..., a]``), or ``None`` when it has none."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        path.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return path[path.index(nxt):] + [nxt]
+            if nxt not in state:
+                found = visit(nxt)
+                if found:
+                    return found
+        path.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if node not in state:
+            found = visit(node)
+            if found:
+                return found
+    return None
+
+
+def test_the_cycle_check_sees_function_level_imports_and_names_the_circle():
+    modules = {"p": 0, "p.a": 0, "p.b": 0, "p.c": 0}
+    graph = {
+        "p.a": import_edges("from p.b import f\n", "p.a", modules),
+        "p.b": import_edges("def g():\n    from . import c\n", "p.b", modules),
+        "p.c": import_edges("def h():\n    import p.a\n", "p.c", modules),
+    }
+    assert graph == {"p.a": {"p.b"}, "p.b": {"p.c"}, "p.c": {"p.a"}}
+    assert find_cycle(graph) == ["p.a", "p.b", "p.c", "p.a"]
+    graph["p.c"] = set()
+    assert find_cycle(graph) is None
+    # a package's __init__ importing its modules, which import each other's modules: no circle
+    assert import_edges("from . import a\n", "p", modules, is_package=True) == {"p.a"}
+    assert import_edges("from p import f\n", "p.a", modules) == {"p"}  # a name of p: an edge
+
+
+def test_no_import_circle_between_library_modules():
+    modules = _modules()
+    graph = {m: import_edges(path.read_text(), m, modules, is_package=path.name == "__init__.py")
+             for m, path in modules.items()}
+    assert len(graph) > 80
+    cycle = find_cycle(graph)
+    assert cycle is None, ("import circle (function-level imports count; move what both need "
+                           "down a layer): " + " -> ".join(cycle or []))

@@ -28,6 +28,7 @@ from csar_torchrl.training import PixelDQNAgent, derive_seed, load_checkpoint, s
 from csar_torchrl.training.evaluate import (
     HELDOUT_SEED_BASE,
     GroundTruthOracle,
+    cell_ground_truth,
     evaluate_policy,
     heldout_scene_seeds,
     is_heldout_seed,
@@ -137,11 +138,11 @@ def test_oracle_and_heuristic_on_the_same_sim_scenes():
                                 ground_truth=True)
         assert all(r.sealable and r.on_object for r in truth.records)
         # each object's top cells: disjoint, inside the on-object cells, named by kind
-        tops = GroundTruthOracle(env).object_tops()
+        tops = cell_ground_truth(env).object_tops()
         assert len(tops) >= 2 and {kind for kind, _ in tops.values()} <= {"cube"}
         masks = np.stack([m for _, m in tops.values()])
         assert masks.sum(0).max() == 1
-        assert np.array_equal(masks.any(0), GroundTruthOracle(env).on_object())
+        assert np.array_equal(masks.any(0), cell_ground_truth(env).on_object())
     finally:
         env.close()
     with pytest.raises(ValueError, match="needs a simulated cell"):

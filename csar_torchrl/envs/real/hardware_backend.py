@@ -115,6 +115,9 @@ class HardwareBackend(SuctionBackend):
         home_clearance: how far above the travel height an implicit home must be (metres).
         reseed: ``f(seed)`` called by :meth:`seed` to re-seed a simulated cell (it may return
             a new :class:`CameraCalibration`, which then replaces the current one).
+        ground_truth: ``f()`` -> a simulated cell's ground truth (kept as the backend's
+            optional ``ground_truth``, see :class:`~csar_torchrl.envs.suction_env.SuctionBackend`);
+            ``None`` (a robot): the backend has none.
         fill_holes: fill unobserved heightmap cells (as the sim does).
         seed: seed of the free-spot choice.
 
@@ -149,6 +152,7 @@ class HardwareBackend(SuctionBackend):
         home_pose: Sequence[float] | None = None,
         home_clearance: float = 0.05,
         reseed: Callable[[int], object] | None = None,
+        ground_truth: Callable[[], object] | None = None,
         fill_holes: bool = True,
         seed: int = 0,
     ):
@@ -162,6 +166,8 @@ class HardwareBackend(SuctionBackend):
         self.workspace = workspace
         self.num_objects = int(self.objects.count)  # objects in the cell
         self._reseed = reseed
+        #: a simulated cell's ground truth (``SuctionBackend``'s optional method); None: a robot
+        self.ground_truth = ground_truth
         self.home_clearance = float(home_clearance)
         if not 0.0 <= self.home_clearance <= MAX_HOME_CLEARANCE:
             raise ValueError(f"home_clearance must be in [0, {MAX_HOME_CLEARANCE}] m, got "

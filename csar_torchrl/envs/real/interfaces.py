@@ -244,6 +244,9 @@ class HardwareSet:
         safety_limits: the cell's own measured
             :class:`~csar_torchrl.envs.real.safety_limits.SafetyLimits` (``None``:
             ``SafetyLimits.around`` the workspace). The env's ``safety_limits=`` wins over it.
+        ground_truth: ``f()`` -> a simulated cell's
+            :class:`~csar_torchrl.envs.sim.ground_truth.GroundTruth` (the hardware backend's
+            optional ``ground_truth``); ``None`` for a robot.
     """
 
     arm: ArmDriver
@@ -257,6 +260,7 @@ class HardwareSet:
     measure_heights: bool = False
     reseed: object = None
     safety_limits: object = None
+    ground_truth: object = None
 
 
 class HardwareSource(abc.ABC):

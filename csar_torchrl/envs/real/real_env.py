@@ -219,7 +219,8 @@ class RealUR5Env(SuctionPickEnv):
                                else hardware.safety_limits),
                 dry_run=dry_run, objects=objects, pick=pick,
                 motion=motion, reset=reset, recovery=recovery, bin_slots=hardware.bin_slots,
-                home_pose=hardware.home_pose, reseed=reseed, seed=seed,
+                home_pose=hardware.home_pose, reseed=reseed,
+                ground_truth=hardware.ground_truth, seed=seed,
             )
         except Exception:
             if owned is not None:

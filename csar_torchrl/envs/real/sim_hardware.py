@@ -65,6 +65,7 @@ from csar_torchrl.envs.real.kinematic_arm import KinematicArm
 from csar_torchrl.envs.real.lens import distort_image
 from csar_torchrl.envs.real.safety_limits import SafetyLimits
 from csar_torchrl.envs.real.se3 import rotvec_to_matrix, top_down_pose
+from csar_torchrl.envs.sim.ground_truth import GroundTruth
 from csar_torchrl.envs.sim.robot import UR5
 from csar_torchrl.envs.sim.suction import SealCheck
 from csar_torchrl.envs.sim.ur5_urdf import CUP_LENGTH
@@ -565,7 +566,12 @@ class SimulatedHardware(HardwareSource):
                            measure_heights=self.object_set != "cubes",
                            reseed=self.reseed,
                            safety_limits=SafetyLimits.around(self.workspace,
-                                                             padding=SIM_CELL_PADDING))
+                                                             padding=SIM_CELL_PADDING),
+                           ground_truth=self.ground_truth)
+
+    def ground_truth(self) -> GroundTruth:
+        """The cell's ground truth (object tops; where its cup, the gap's seal, seals)."""
+        return GroundTruth(self.cell.world, self.cell.seal, self.workspace)
 
     def bin_slots(self, n: int) -> list[tuple[float, float]]:
         """Places beside the workspace where picked objects are put down.

@@ -23,6 +23,7 @@ from csar_torchrl.envs.camera import PinholeCamera
 from csar_torchrl.envs.heightmap import Workspace, check_camera_sees_workspace
 from csar_torchrl.envs.objects import make_object_specs
 from csar_torchrl.envs.rewards import RewardFn, reward_measure
+from csar_torchrl.envs.sim.ground_truth import GroundTruth
 from csar_torchrl.envs.sim.robot import UR5
 from csar_torchrl.envs.sim.suction import SealCheck
 from csar_torchrl.envs.sim.world import PyBulletWorld
@@ -230,6 +231,10 @@ class PyBulletBackend(SuctionBackend):
                 measured = np.linalg.norm(xy[:, None, :] - centres[None, :, :], axis=-1).min(1)
             out[i, j] = [reward_fn(True, float(d)) for d in measured]
         return out
+
+    def ground_truth(self) -> GroundTruth:
+        """The cell's ground truth (object tops, sealable cells) for this backend's cup."""
+        return GroundTruth(self.world, self.seal, self.workspace)
 
     def close(self) -> None:
         self.world.close()
