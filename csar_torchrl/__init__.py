@@ -29,6 +29,8 @@ Examples:
     True
 """
 
+import gymnasium
+
 __version__ = "0.1.0"
 
 #: The Gymnasium id of the simulated suction task (``gymnasium.make(GYM_ID, **SimUR5Env kwargs)``).
@@ -36,8 +38,6 @@ GYM_ID = "csar_torchrl/SuctionPick-v0"
 
 
 def _register_gym() -> None:
-    import gymnasium
-
     if GYM_ID not in gymnasium.registry:
         gymnasium.register(id=GYM_ID, entry_point="csar_torchrl.envs.gym_env:SuctionPickGymEnv")
 

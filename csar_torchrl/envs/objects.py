@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 
 __all__ = ["MAX_OBJECT_HEIGHT", "ObjectPart", "ObjectSpec", "OBJECT_SETS", "SHAPE_KINDS",
@@ -410,8 +411,6 @@ def top_faces(spec: ObjectSpec, *, resolution: float = 0.0005) -> TopFaces:
 
 
 def _face_distances(mask: np.ndarray) -> np.ndarray:
-    import cv2
-
     dist = cv2.distanceTransform(np.pad(mask, 1).astype(np.uint8), cv2.DIST_L2,
                                  cv2.DIST_MASK_PRECISE)
     return dist[1:-1, 1:-1]

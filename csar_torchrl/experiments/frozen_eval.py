@@ -46,7 +46,11 @@ from csar_torchrl.training.evaluate import (
     cell_ground_truth,
     evaluate_policy,
 )
-from csar_torchrl.training.metrics import perfect_policy_band
+from csar_torchrl.training.metrics import (
+    frozen_curve_auc,
+    perfect_policy_band,
+    steps_to_frozen_threshold,
+)
 from csar_torchrl.training.strategies import robot_layout
 
 __all__ = [
@@ -55,7 +59,6 @@ __all__ = [
     "eval_table_figure",
     "evaluate_cells",
     "format_table",
-    "frozen_curve_auc",
     "load_final_agent_state",
     "kept_policy_steps",
     "load_policy",
@@ -63,7 +66,6 @@ __all__ = [
     "policy_path",
     "make_eval_hook",
     "plot_eval_table",
-    "steps_to_frozen_threshold",
 ]
 
 
@@ -297,44 +299,6 @@ def format_table(results: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> str:
 
 
 # ----------------------------------------------------------------------------- training hook
-def steps_to_frozen_threshold(history: Sequence[Mapping[str, Any]], cell: str, *,
-                              threshold: float = 0.8) -> int | None:
-    """First evaluated step whose frozen success on ``cell`` reaches ``threshold``.
-
-    Examples:
-        >>> h = [{"step": 50, "cells": {"real/cubes": {"success": 0.6}}},
-        ...      {"step": 100, "cells": {"real/cubes": {"success": 0.85}}}]
-        >>> steps_to_frozen_threshold(h, "real/cubes")
-        100
-    """
-    for entry in history:
-        s = entry["cells"].get(cell)
-        if s is not None and s["success"] >= threshold - 1e-12:
-            return int(entry["step"])
-    return None
-
-
-def frozen_curve_auc(history: Sequence[Mapping[str, Any]], cell: str, *,
-                     last_step: int) -> float | None:
-    """Normalised area under the frozen success curve of ``cell`` over ``[0, last_step]``.
-
-    The trapezoid rule over the evaluated steps, divided by ``last_step``: 1.0 is a policy
-    that succeeds always from step 0 on. ``None`` unless the curve starts at step 0 and ends at
-    ``last_step`` (an area over part of the run would not compare across runs).
-
-    Examples:
-        >>> h = [{"step": s, "cells": {"c": {"success": v}}} for s, v in [(0, 0.0), (10, 1.0)]]
-        >>> frozen_curve_auc(h, "c", last_step=10)
-        0.5
-    """
-    pts = sorted((int(e["step"]), float(e["cells"][cell]["success"]))
-                 for e in history if cell in e["cells"])
-    if not pts or pts[0][0] != 0 or pts[-1][0] != int(last_step) or last_step <= 0:
-        return None
-    steps, rates = zip(*pts, strict=True)
-    return float(np.trapezoid(rates, steps) / last_step)
-
-
 class FrozenEvalHook:
     """Frozen greedy evaluation of training agents every ``every`` steps (and at the end).
 

@@ -9,7 +9,9 @@ from __future__ import annotations
 import json
 from typing import Any
 
+from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
+from hydra.types import RunMode
 from omegaconf import DictConfig, open_dict
 
 from csar_torchrl.experiments.run_dir import check_resume_config, has_checkpoint, hydra_output_dir
@@ -35,9 +37,6 @@ def continue_multirun_job(cfg: DictConfig) -> tuple[DictConfig, dict[str, Any] |
         csar_torchrl.experiments.run_dir.ConfigChangedError: the folder holds a run of another
             config (e.g. another sweep re-launched into this sweep folder).
     """
-    from hydra.core.hydra_config import HydraConfig
-    from hydra.types import RunMode
-
     if (not HydraConfig.initialized() or HydraConfig.get().mode != RunMode.MULTIRUN
             or cfg.get("run_dir") is not None or cfg.get("resume") or cfg.get("overwrite")):
         return cfg, None

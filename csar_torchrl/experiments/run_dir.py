@@ -30,6 +30,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from csar_torchrl.atomic_io import atomic_write
@@ -111,10 +112,6 @@ def _run_outputs(path: Path) -> list[str]:
 
 def hydra_output_dir() -> Path | None:
     """Hydra's output folder of the running job (``hydra.run.dir``), or ``None`` outside one."""
-    try:
-        from hydra.core.hydra_config import HydraConfig
-    except ImportError:  # pragma: no cover - hydra is a dependency
-        return None
     if not HydraConfig.initialized():
         return None
     out = HydraConfig.get().runtime.get("output_dir")

@@ -44,7 +44,6 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from csar_torchrl.experiments.frozen_eval import steps_to_frozen_threshold
 from csar_torchrl.experiments.plotting import plot_seed_curves
 from csar_torchrl.experiments.run_dir import (
     RESUME_OPERATIONAL,
@@ -52,7 +51,7 @@ from csar_torchrl.experiments.run_dir import (
     has_checkpoint,
     write_json,
 )
-from csar_torchrl.training.metrics import windowed_success
+from csar_torchrl.training.metrics import steps_to_frozen_threshold, windowed_success
 
 __all__ = [
     "aggregate_runs",

@@ -42,6 +42,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_type
 
+from csar_torchrl.modules import DepthHeuristicPolicy
+
 __all__ = [
     "HELDOUT_SEED_BASE",
     "HELDOUT_STREAM_SIZE",
@@ -356,8 +358,6 @@ class GroundTruthOracle(TensorDictModuleBase):
 def make_baselines(names: Sequence[str] = ("random", "heuristic", "oracle")
                    ) -> dict[str, Callable[[Any], Any]]:
     """Policy factories ``env -> policy`` for the named baselines."""
-    from csar_torchrl.modules import DepthHeuristicPolicy
-
     factories = {
         "random": lambda env: RandomPolicy(env.action_spec),
         "heuristic": lambda env: DepthHeuristicPolicy(),

@@ -6,16 +6,26 @@ against training step and how many real steps CSAR needs before it reaches 80 %.
 * windowed success at step ``t`` = mean of the last ``window`` suction outcomes (fewer at the
   start of a run);
 * steps-to-threshold = the first step ``t`` (1-based: the number of attempts made so far) at which
-  at least ``min_count`` attempts were made and the windowed success is ``>= threshold``.
+  at least ``min_count`` attempts were made and the windowed success is ``>= threshold``;
+* of a frozen evaluation's history (``[{"step", "cells": {cell: {"success"}}}]``): the first
+  evaluated step at the threshold and the normalised area under the curve.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-__all__ = ["SuccessTracker", "perfect_policy_band", "steps_to_threshold", "windowed_success"]
+__all__ = [
+    "SuccessTracker",
+    "frozen_curve_auc",
+    "perfect_policy_band",
+    "steps_to_frozen_threshold",
+    "steps_to_threshold",
+    "windowed_success",
+]
 
 
 def perfect_policy_band(
@@ -185,3 +195,41 @@ class SuccessTracker:
         self.window = int(state["window"])
         self.threshold = float(state["threshold"])
         self.history = {n: [bool(v) for v in h] for n, h in state["history"].items()}
+
+
+def steps_to_frozen_threshold(history: Sequence[Mapping[str, Any]], cell: str, *,
+                              threshold: float = 0.8) -> int | None:
+    """First evaluated step whose frozen success on ``cell`` reaches ``threshold``.
+
+    Examples:
+        >>> h = [{"step": 50, "cells": {"real/cubes": {"success": 0.6}}},
+        ...      {"step": 100, "cells": {"real/cubes": {"success": 0.85}}}]
+        >>> steps_to_frozen_threshold(h, "real/cubes")
+        100
+    """
+    for entry in history:
+        s = entry["cells"].get(cell)
+        if s is not None and s["success"] >= threshold - 1e-12:
+            return int(entry["step"])
+    return None
+
+
+def frozen_curve_auc(history: Sequence[Mapping[str, Any]], cell: str, *,
+                     last_step: int) -> float | None:
+    """Normalised area under the frozen success curve of ``cell`` over ``[0, last_step]``.
+
+    The trapezoid rule over the evaluated steps, divided by ``last_step``: 1.0 is a policy
+    that succeeds always from step 0 on. ``None`` unless the curve starts at step 0 and ends at
+    ``last_step`` (an area over part of the run would not compare across runs).
+
+    Examples:
+        >>> h = [{"step": s, "cells": {"c": {"success": v}}} for s, v in [(0, 0.0), (10, 1.0)]]
+        >>> frozen_curve_auc(h, "c", last_step=10)
+        0.5
+    """
+    pts = sorted((int(e["step"]), float(e["cells"][cell]["success"]))
+                 for e in history if cell in e["cells"])
+    if not pts or pts[0][0] != 0 or pts[-1][0] != int(last_step) or last_step <= 0:
+        return None
+    steps, rates = zip(*pts, strict=True)
+    return float(np.trapezoid(rates, steps) / last_step)

@@ -23,6 +23,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from csar_torchrl.consensus import Topology
+
 __all__ = [
     "STRATEGIES",
     "RobotLayout",
@@ -98,8 +100,6 @@ def make_topology(
     connected graph. ``center_self_weight`` (star only) fixes the real robot's own weight in
     ``W`` instead of Metropolis' ``1 / m`` (the self-weight study of docs/results.md).
     """
-    from csar_torchrl.consensus import Topology
-
     real_index = m - 1 if real_index is None else real_index
     if center_self_weight is not None and kind != "star":
         raise ValueError(
