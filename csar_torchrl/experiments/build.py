@@ -121,11 +121,9 @@ def run_topology(cfg: DictConfig, m: int, *, real_index: int | None = None):
 class RunParts:
     """What :func:`build_run` assembled; :meth:`run` trains it from :attr:`start`.
 
-    Attributes:
-        names, agent_of_env: the robots and the agent of each.
-        drives: per agent, the robots it drives.
-        state: the checkpoint resumed from (``{}`` for a fresh run).
-        rng: that checkpoint's RNG state (``None`` for a fresh run).
+    ``names`` are the robots and ``agent_of_env`` the agent of each; ``drives`` holds, per
+    agent, the robots it drives; ``state`` is the checkpoint resumed from (``{}`` for a fresh
+    run) and ``rng`` its RNG state (``None`` for a fresh run).
     """
 
     names: list[str]
@@ -189,7 +187,8 @@ def build_run(
             ``metrics``, ``checkpoint``, ``logger``; optional ``real_agent``, ``callbacks``).
 
     Keyword Args:
-        names, agent_of_env: the robots and the agent index of each.
+        names: the robots.
+        agent_of_env: the agent index of each robot.
         seed: the run's seed (python / numpy / torch, and every env's reset seeds).
         checkpointer: the run's checkpoints; ``resume_from`` one of its folders, or ``None``.
         total_steps: the last step.
@@ -200,7 +199,8 @@ def build_run(
             an agent that drives the real robot alone, and ``agent_pins`` over everything.
         mixer: ``mixer(agents, drives)`` -> the consensus mixer (``None``: no mixing).
         actor: wraps each agent for acting (default: the agent itself).
-        parallel_envs, recover_from: as in :class:`~csar_torchrl.training.csar.CSARLoop`.
+        parallel_envs: step the envs in threads (as in ``CSARLoop``).
+        recover_from: the faults after which ``CSARLoop`` rebuilds an env and retries.
         hparams: logged as the run's hyper-parameters.
         on_checkpoint: called with the step after each checkpoint.
         ops: ``ops(parts)`` -> ``(destination, op)`` pairs registered in order (an op with
