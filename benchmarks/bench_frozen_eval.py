@@ -166,7 +166,7 @@ def baselines(args) -> None:
 
 
 def train_run(args) -> None:
-    from csar_torchrl.experiments.experiment import ensure_pretrained, train
+    from csar_torchrl.experiments import ensure_pretrained, train
 
     cfg = _cfg(args.override, args.base)
     torch.set_num_threads(1)
@@ -222,7 +222,7 @@ def train_run(args) -> None:
 
 def start(args) -> None:
     """The pre-trained start alone (no CSAR step), at the config's pre-training level."""
-    from csar_torchrl.experiments.experiment import ensure_pretrained
+    from csar_torchrl.experiments import ensure_pretrained
 
     cfg = _cfg(args.override, args.base)
     init_state, info = ensure_pretrained(cfg, float(cfg.pretrain.level))
@@ -521,7 +521,7 @@ def kinds(args) -> None:
     policies = {f"csar {robot} (frozen), {r.name}": load_policy(r, robot)
                 for r in runs for robot in args.robots_of_run.split(",")}
     if args.start:  # the runs' pre-trained start (the cached pre-training of their config)
-        from csar_torchrl.experiments.experiment import ensure_pretrained
+        from csar_torchrl.experiments import ensure_pretrained
 
         pre = _start_agent(cfg, ensure_pretrained(cfg, float(cfg.pretrain.level))[0])
         others = "" if runs else "".join(f", {o}" for o in args.override
