@@ -48,9 +48,13 @@ _NOT_IN_KEY = ("level", "levels", "max_steps", "cache_dir", "agent", "env_sim", 
 
 def _with_defaults(section: dict[str, Any], target: Any, *, skip: tuple[str, ...] = ()
                    ) -> dict[str, Any]:
-    """``section`` over the keyword defaults of ``target`` (a class or a function)."""
+    """``section`` over the keyword defaults of ``target`` (a class, a function, a dotted
+    ``_target_`` path, or ``None``: no defaults)."""
+    if isinstance(target, str):
+        target = get_object(target)
     fn = target.__init__ if isinstance(target, type) else target
-    defaults = {n: p.default for n, p in inspect.signature(fn).parameters.items()
+    params = inspect.signature(fn).parameters if fn is not None else {}
+    defaults = {n: p.default for n, p in params.items()
                 if p.default is not p.empty and n not in skip}
     return json.loads(json.dumps({**defaults, **section}, default=str))  # tuples as lists
 
@@ -72,8 +76,8 @@ def pretrain_spec(cfg: DictConfig) -> dict[str, Any]:
                                            agent.get("device", "cpu"), log=False)
     return {
         "version": PRETRAIN_KEY_VERSION,
-        "env_sim": _with_defaults(env, get_object(env["_target_"]), skip=("seed",)),
-        "net": _with_defaults(net, get_object(net["_target_"])),
+        "env_sim": _with_defaults(env, env.get("_target_"), skip=("seed",)),
+        "net": _with_defaults(net, net.get("_target_")),
         "agent": _with_defaults(agent, PixelDQNAgent),
         "pretrain": {k: v for k, v in plain(pre.pretrain).items() if k not in _NOT_IN_KEY},
         "window": int(pre.metrics.window),
