@@ -43,6 +43,7 @@ import re
 import socket
 import threading
 import time
+from collections.abc import Callable
 
 from csar_torchrl.envs.real.interfaces import GripperDriver, GripperError
 
@@ -84,6 +85,12 @@ class EPickLogic(GripperDriver):
 
     A transport implements ``set_vars(**values)`` and ``get_var(name)`` over the URCap's
     variable names (the module docstring's table).
+
+    Keyword Args:
+        grip_pressure, min_vacuum, release_pressure: POS/FOR values (see the module docstring).
+        poll_interval: seconds between status polls.
+        clock: the monotonic clock the activate/grip/release deadlines are measured on.
+        sleep: waits between polls (seconds); a test passes a fake clock's ``sleep``.
     """
 
     def __init__(
@@ -93,6 +100,8 @@ class EPickLogic(GripperDriver):
         min_vacuum: int = 75,
         release_pressure: int = 255,
         poll_interval: float = 0.01,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
     ):
         for name, v in (("grip_pressure", grip_pressure), ("min_vacuum", min_vacuum)):
             if not 0 <= int(v) < 100:
@@ -107,6 +116,7 @@ class EPickLogic(GripperDriver):
         self.min_vacuum = int(min_vacuum)
         self.release_pressure = int(release_pressure)
         self.poll_interval = float(poll_interval)
+        self._clock, self._sleep = clock, sleep
 
     # the transports (URCap socket, Modbus RTU) implement these two
     @abc.abstractmethod
@@ -130,11 +140,11 @@ class EPickLogic(GripperDriver):
         driver does, so that ``PRE`` reads 100 until the first grip); wait for ``STA == 3``."""
         self.set_vars(ACT=0)
         self.set_vars(ACT=1, MOD=1, GTO=1, POS=ATMOSPHERE, SPE=10, FOR=ATMOSPHERE)
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        deadline = self._clock() + timeout
+        while self._clock() < deadline:
             if self.get_var("STA") == 3:
                 return
-            time.sleep(self.poll_interval)
+            self._sleep(self.poll_interval)
         raise GripperError(
             f"EPick did not become operational (STA == 3) within {timeout} s; check the "
             "gripper's power/air supply and that the URCap is installed and running."
@@ -142,13 +152,13 @@ class EPickLogic(GripperDriver):
 
     def _wait_echo(self, pressure: int, deadline: float, what: str) -> None:
         while self.get_var("PRE") != pressure:
-            if time.monotonic() > deadline:
+            if self._clock() > deadline:
                 self._check_fault()
                 raise GripperError(
                     f"EPick did not take the {what} request (PRE never echoed POS={pressure}); "
                     "check that it is activated (activate()) and powered."
                 )
-            time.sleep(self.poll_interval)
+            self._sleep(self.poll_interval)
 
     def _request(self, pressure: int, deadline: float, what: str, **values: int) -> None:
         """Send a request and wait until ``PRE`` echoes it: until the gripper has taken a
@@ -164,15 +174,15 @@ class EPickLogic(GripperDriver):
     def grip(self, *, timeout: float = 2.0) -> bool:
         """Regulate to ``grip_pressure`` with the gripper's own timeout ``SPE``; True if held."""
         spe = max(1, min(255, int(round(timeout * 10))))
-        deadline = time.monotonic() + timeout + 0.5
+        deadline = self._clock() + timeout + 0.5
         self._request(self.grip_pressure, deadline, "grip", SPE=spe, FOR=self.min_vacuum)
-        while time.monotonic() < deadline:
+        while self._clock() < deadline:
             obj = self.get_var("OBJ")
             if obj in _HELD:
                 return True
             if obj == 3:
                 return False
-            time.sleep(self.poll_interval)
+            self._sleep(self.poll_interval)
         self._check_fault()
         logger.warning("EPick still regulating (OBJ == 0) %.1f s after grip(); no object", timeout)
         return False
@@ -180,12 +190,12 @@ class EPickLogic(GripperDriver):
     def release(self, *, timeout: float = 2.0) -> None:
         """Release (``POS >= 100``) and wait until no object is reported."""
         spe = max(1, min(255, int(round(min(timeout, 25.5) * 10))))
-        deadline = time.monotonic() + timeout
+        deadline = self._clock() + timeout
         self._request(self.release_pressure, deadline, "release", SPE=spe)
-        while time.monotonic() < deadline:
+        while self._clock() < deadline:
             if self.get_var("OBJ") not in _HELD:
                 return
-            time.sleep(self.poll_interval)
+            self._sleep(self.poll_interval)
         raise GripperError(f"EPick still reports an object {timeout} s after release().")
 
     def object_detected(self) -> bool:
@@ -217,7 +227,8 @@ class EPickSocketGripper(EPickLogic):
         timeout: the deadline for one reply, seconds.
         quiet_gap: silence that ends a newline-less ``GET`` reply, seconds.
         retries_on_unreadable: how many times a ``VAR ?`` reply is retried before raising.
-        grip_pressure, min_vacuum, release_pressure: POS/FOR values (see the module docstring).
+        grip_pressure, min_vacuum, release_pressure, poll_interval, clock, sleep: as
+            :class:`EPickLogic` (one reply's deadline runs on the socket's own, real clock).
 
     Examples:
         >>> from csar_torchrl.envs.real.epick_server import EPickLoopbackServer
@@ -340,6 +351,7 @@ class EPickSocketGripper(EPickLogic):
 
     def _read_reply(self, expect: str, name: str | None = None) -> str:
         assert self._sock is not None
+        # the socket's timeouts are real seconds: this deadline is not on the injected clock
         deadline = time.monotonic() + self.timeout
         buf = b""
         while True:
@@ -409,7 +421,7 @@ class EPickSocketGripper(EPickLogic):
             if len(parts) != 2 or parts[0] != name:
                 raise GripperError(f"EPick answered {reply!r} to 'GET {name}'.")
             if parts[1] == "?":
-                time.sleep(self.poll_interval)
+                self._sleep(self.poll_interval)
                 continue
             if not _VALUE.fullmatch(parts[1]) or int(parts[1]) > 255:
                 raise GripperError(

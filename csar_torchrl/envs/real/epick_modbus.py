@@ -77,7 +77,8 @@ class EPickModbusGripper(EPickLogic):
         retries: pymodbus retries per request.
         client: an already-built client with ``read_input_registers``/``write_registers``
             (pymodbus's API); by default ``pymodbus.client.ModbusSerialClient`` is created.
-        grip_pressure, min_vacuum, release_pressure: POS/FOR values.
+        grip_pressure, min_vacuum, release_pressure, poll_interval, clock, sleep: as
+            :class:`~csar_torchrl.envs.real.epick.EPickLogic`.
     """
 
     def __init__(

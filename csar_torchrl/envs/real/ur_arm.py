@@ -39,6 +39,7 @@ import contextlib
 import logging
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -102,6 +103,11 @@ class URRTDEArm(ArmDriver):
             timeout ``t`` never waits longer than ``t / min_speed_scaling`` of wall time).
         stop_deceleration: the deceleration of ``stopL``/``stopJ`` (m/s^2, rad/s^2).
         control, receive, dashboard: pre-built ur_rtde objects (tests, shared connections).
+        clock: the monotonic clock every timeout, the unlock delay and the watchdog's last kick
+            are measured on.
+        sleep: waits between polls (seconds); a test passes a fake clock's ``sleep``.
+        watchdog_thread: start the daemon thread that kicks the watchdog; False leaves the
+            kicking to the caller (:meth:`kick_watchdog`), e.g. a test on a fake clock.
 
     Examples:
         >>> arm = URRTDEArm("192.168.1.10", tcp_offset=[0, 0, 0.15, 0, 0, 0])  # doctest: +SKIP
@@ -123,6 +129,9 @@ class URRTDEArm(ArmDriver):
         control=None,
         receive=None,
         dashboard=None,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+        watchdog_thread: bool = True,
     ):
         if control is None or receive is None or dashboard is None:
             if robot_ip is None:
@@ -130,6 +139,7 @@ class URRTDEArm(ArmDriver):
         if not 0.0 < float(min_speed_scaling) <= 1.0:
             raise ValueError(f"min_speed_scaling must be in (0, 1], got {min_speed_scaling}.")
         self.robot_ip = robot_ip
+        self._clock, self._sleep = clock, sleep
         built = []
         try:
             if receive is None:
@@ -165,7 +175,7 @@ class URRTDEArm(ArmDriver):
         self._apply_program_settings()
         self._stop_kicker = threading.Event()
         self._kicker: threading.Thread | None = None
-        if self.watchdog_frequency:
+        if self.watchdog_frequency and watchdog_thread:
             self._kick_period = 0.5 / self.watchdog_frequency
             self._kicker = threading.Thread(target=self._kick_loop, name="ur-watchdog",
                                             daemon=True)
@@ -201,31 +211,38 @@ class URRTDEArm(ArmDriver):
         with self._lock, _as_hardware_error("re-uploading the control script", _SCRIPT_FIX):
             if self.control.reuploadScript() is False:
                 return False
-        deadline = time.monotonic() + timeout
+        deadline = self._clock() + timeout
         while not self.control.isProgramRunning():
-            if time.monotonic() > deadline:
+            if self._clock() > deadline:
                 return False
-            time.sleep(0.01)
+            self._sleep(0.01)
         self._apply_program_settings()
         return True
 
     # ------------------------------------------------------------------ watchdog
+    def kick_watchdog(self) -> None:
+        """``kickWatchdog()`` once, under the lock; counts it and notes when (on the clock)."""
+        with self._lock:
+            self.control.kickWatchdog()
+        self.kicks += 1
+        self.last_kick = self._clock()
+
     def _kick_loop(self):
         while not self._stop_kicker.wait(self._kick_period):
             try:
-                with self._lock:
-                    self.control.kickWatchdog()
-                self.kicks += 1
-                self.last_kick = time.monotonic()
+                self.kick_watchdog()
             except Exception:  # noqa: BLE001 - keep kicking; the robot stops if we cannot
                 logger.exception("kickWatchdog failed")
 
     @property
     def watchdog_alive(self) -> bool:
-        """True when the kicker thread runs and has kicked within two watchdog periods."""
-        if self._kicker is None or not self._kicker.is_alive() or self.last_kick is None:
+        """True when the watchdog has been kicked within two watchdog periods (and the kicker
+        thread, where this driver started one, still runs)."""
+        if not self.watchdog_frequency or self.last_kick is None:
             return False
-        return time.monotonic() - self.last_kick <= 2.0 / self.watchdog_frequency
+        if self._kicker is not None and not self._kicker.is_alive():
+            return False
+        return self._clock() - self.last_kick <= 2.0 / self.watchdog_frequency
 
     # ------------------------------------------------------------------ status
     def get_tcp_pose(self) -> np.ndarray:
@@ -258,7 +275,7 @@ class URRTDEArm(ArmDriver):
         """``isProtectiveStopped()`` (remembers when it was first seen, for the unlock delay)."""
         pstop = bool(self.receive.isProtectiveStopped())
         if pstop and self._pstop_seen_at is None:
-            self._pstop_seen_at = time.monotonic()
+            self._pstop_seen_at = self._clock()
         return pstop
 
     def speed_scaling(self) -> float:
@@ -327,32 +344,32 @@ class URRTDEArm(ArmDriver):
 
     def _wait_started(self, kind: str, before) -> None:
         """Until the progress register shows this move (running, or a new operation)."""
-        t0 = time.monotonic()
+        t0 = self._clock()
         while True:
             status = self._progress()
             if status.isAsyncOperationRunning() or status.value() != before.value():
                 return
             self._check_alive(kind)
-            if time.monotonic() - t0 > self.move_start_timeout:
+            if self._clock() - t0 > self.move_start_timeout:
                 raise ArmMotionError(
                     f"{kind} was accepted but never showed up in the async progress register "
                     f"within {self.move_start_timeout} s; the control script is not executing "
                     "commands (check the pendant)."
                 )
-            time.sleep(self.poll_interval)
+            self._sleep(self.poll_interval)
 
     def _wait_finished(self, kind: str, timeout: float) -> None:
         """Until the register shows no running operation. ``timeout`` is a budget of motion at
         100 % speed: it is spent at the pendant's combined speed scaling, and the wall time
         never exceeds ``timeout / min_speed_scaling``."""
-        t_prev = t0 = time.monotonic()
+        t_prev = t0 = self._clock()
         spent = 0.0
         while True:
-            time.sleep(self.poll_interval)
+            self._sleep(self.poll_interval)
             self._check_alive(kind)
             if not self._progress().isAsyncOperationRunning():
                 return
-            now = time.monotonic()
+            now = self._clock()
             spent += (now - t_prev) * self.speed_scaling()
             t_prev = now
             if spent > timeout or now - t0 > timeout / self.min_speed_scaling:
@@ -379,14 +396,14 @@ class URRTDEArm(ArmDriver):
                 fn(self.stop_deceleration, True)
         except TypeError:  # an ur_rtde without asynchronous stops: never block under the lock
             fn(self.stop_deceleration)
-        deadline = time.monotonic() + wait
-        while time.monotonic() < deadline:
+        deadline = self._clock() + wait
+        while self._clock() < deadline:
             try:
                 if not self._progress().isAsyncOperationRunning():
                     return
             except Exception:  # noqa: BLE001 - best effort while stopping
                 return
-            time.sleep(self.poll_interval)
+            self._sleep(self.poll_interval)
         logger.warning("%s: the arm still reports a running operation %.1f s after stop",
                        kind, wait)
 
@@ -403,7 +420,7 @@ class URRTDEArm(ArmDriver):
             if self.control.isProgramRunning():
                 return True
             return self._reupload_and_wait()
-        deadline = time.monotonic() + timeout
+        deadline = self._clock() + timeout
         with _as_hardware_error(
             "connecting to the UR Dashboard Server (port 29999) to unlock the protective stop",
             "check that the controller is on the network and its Dashboard Server answers "
@@ -411,27 +428,27 @@ class URRTDEArm(ArmDriver):
         ):
             if not self.dashboard.isConnected():
                 self.dashboard.connect()
-        while time.monotonic() < deadline:
-            since = time.monotonic() - (self._pstop_seen_at or time.monotonic())
+        while self._clock() < deadline:
+            since = self._clock() - (self._pstop_seen_at or self._clock())
             if since < UNLOCK_DELAY_S:
-                time.sleep(min(UNLOCK_DELAY_S - since, max(0.0, deadline - time.monotonic())))
+                self._sleep(min(UNLOCK_DELAY_S - since, max(0.0, deadline - self._clock())))
                 continue
             try:
                 self.dashboard.closeSafetyPopup()
                 self.dashboard.unlockProtectiveStop()
             except Exception as err:  # noqa: BLE001 - ur_rtde raises on an unexpected reply
                 logger.warning("unlockProtectiveStop failed: %s", err)
-                time.sleep(min(1.0, max(0.0, deadline - time.monotonic())))
+                self._sleep(min(1.0, max(0.0, deadline - self._clock())))
                 continue
-            t_unlock = time.monotonic()
-            while time.monotonic() - t_unlock < 3.0 and self.is_protective_stopped():
-                time.sleep(0.05)
+            t_unlock = self._clock()
+            while self._clock() - t_unlock < 3.0 and self.is_protective_stopped():
+                self._sleep(0.05)
             if self.is_protective_stopped():
                 continue
             self._pstop_seen_at = None
             if self.control.isProgramRunning():
                 return True
-            remaining = max(0.5, deadline - time.monotonic())
+            remaining = max(0.5, deadline - self._clock())
             return self._reupload_and_wait(min(SCRIPT_START_TIMEOUT_S, remaining))
         return False
 

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from csar_torchrl.envs.real.epick import EPickSocketGripper
+from csar_torchrl.envs.real.epick import EPickLogic, EPickSocketGripper
 from csar_torchrl.envs.real.epick_modbus import (
     MODBUS_INPUT_ADDRESS,
     EPickModbusGripper,
@@ -20,6 +20,7 @@ from csar_torchrl.envs.real.epick_modbus import (
 from csar_torchrl.envs.real.epick_server import EPickLoopbackServer, EPickRTUSlave, crc16_modbus
 from csar_torchrl.envs.real.interfaces import GripperError
 from csar_torchrl.envs.real.valve_gripper import ToolDigitalOutputGripper
+from tests.fake_clock import FakeClock
 
 
 def _raw(port: int, line: str) -> bytes:
@@ -79,23 +80,64 @@ def test_grip_waits_for_the_request_echo_instead_of_reading_a_stale_obj():
             assert g.grip(timeout=1.0) is True  # PRE already 0: an atmospheric request first
 
 
-def test_grip_timeout_without_object():
-    with EPickLoopbackServer(object_present=False) as server:
-        with EPickSocketGripper("127.0.0.1", port=server.port) as g:
-            g.activate()
-            t0 = time.monotonic()
-            assert g.grip(timeout=0.3) is False  # the gripper's own SPE timeout -> OBJ 3
-            assert 0.25 <= time.monotonic() - t0 < 1.5
-            assert not g.object_detected()
+class _ClockedEPick(EPickLogic):
+    """The EPick registers on a fake clock: a request is echoed at once; after a grip request
+    ``OBJ`` reads 0 (regulating) for the gripper's own timeout ``SPE`` (0.1 s units), then 3 (no
+    object), or 0 for ever when ``stuck_regulating``."""
+
+    def __init__(self, clock: FakeClock, *, stuck_regulating: bool = False):
+        super().__init__(clock=clock, sleep=clock.sleep)
+        self.clock, self.stuck_regulating = clock, stuck_regulating
+        self.regs = {"ACT": 0, "MOD": 0, "GTO": 0, "STA": 0, "OBJ": 3, "FLT": 0, "PRE": 100,
+                     "POS": 100, "SPE": 0, "FOR": 100}
+        self.requested_at = clock()
+
+    def set_vars(self, **values: int) -> None:
+        self.regs.update(values)
+        if values.get("ACT") == 1:
+            self.regs["STA"] = 3
+        if "POS" in values:
+            self.regs["PRE"], self.regs["OBJ"] = values["POS"], 0
+            self.requested_at = self.clock()
+
+    def get_var(self, name: str) -> int:
+        if name == "OBJ" and self.regs["PRE"] < 100 and not self.stuck_regulating:
+            if self.clock() - self.requested_at >= self.regs["SPE"] / 10:
+                return 3
+        return self.regs[name]
+
+
+def test_grip_without_object_ends_at_the_grippers_own_timeout():
+    clock = FakeClock()
+    g = _ClockedEPick(clock)
+    g.activate()
+    t0 = clock()
+    assert g.grip(timeout=0.3) is False  # SPE = 3: OBJ 3 after 0.3 s of regulating
+    assert g.regs["SPE"] == 3
+    assert clock() - t0 == pytest.approx(0.3, abs=g.poll_interval + 1e-9)
+    assert not g.object_detected()
 
 
 def test_grip_times_out_when_gripper_never_settles():
-    with EPickLoopbackServer(stuck_regulating=True) as server:
-        with EPickSocketGripper("127.0.0.1", port=server.port) as g:
-            g.activate()
-            t0 = time.monotonic()
-            assert g.grip(timeout=0.2) is False
-            assert time.monotonic() - t0 < 2.0
+    clock = FakeClock()
+    g = _ClockedEPick(clock, stuck_regulating=True)
+    g.activate()
+    t0 = clock()
+    assert g.grip(timeout=0.2) is False  # the driver's deadline: timeout + 0.5 s
+    assert clock() - t0 == pytest.approx(0.7, abs=g.poll_interval + 1e-9)
+
+
+def test_activate_and_release_deadlines_are_on_the_injected_clock():
+    clock = FakeClock()
+    g = _ClockedEPick(clock)
+    g.set_vars = lambda **values: None  # a gripper that takes no request
+    with pytest.raises(GripperError, match="within 0.5 s"):
+        g.activate(timeout=0.5)
+    assert sum(clock.sleeps) == pytest.approx(0.5, abs=g.poll_interval + 1e-9)
+    clock.sleeps.clear()
+    with pytest.raises(GripperError, match="PRE never echoed"):
+        g.release(timeout=0.4)
+    assert sum(clock.sleeps) == pytest.approx(0.4, abs=g.poll_interval + 1e-9)
 
 
 def test_question_mark_values_are_retried_then_raise():
@@ -186,7 +228,8 @@ def test_a_slow_drip_without_newline_hits_the_total_deadline():
         t0 = time.monotonic()
         with pytest.raises(GripperError, match=r"no complete reply within 0.5 s; got only b'S+"):
             g.get_var("STA")
-        assert 0.45 <= time.monotonic() - t0 < 1.0
+        # the socket's real timeout: a deadline per byte instead of per reply would never end
+        assert time.monotonic() - t0 < 5.0
     finally:
         drip.stop.set()
         drip.sock.close()

@@ -48,6 +48,7 @@ from csar_torchrl.envs.real.interfaces import (
     ProtectiveStopError,
 )
 from csar_torchrl.envs.real.ur_arm import URRTDEArm
+from tests.fake_clock import FakeClock
 
 HOME_POSE = [0.45, 0.0, 0.3, np.pi, 0.0, 0.0]
 
@@ -411,17 +412,22 @@ def test_move_returning_false_is_an_error(arm, cell):
         arm.move_linear([0.5, 0.1, 0.2, np.pi, 0, 0], speed=0.2, acceleration=0.5)
 
 
-def test_a_dead_script_fails_fast(arm, cell):
-    def kill():
-        time.sleep(0.1)
-        cell.c.kill_script()
+def test_a_dead_script_fails_fast(cell):
+    clock = FakeClock(real_sleep=1.0)  # the controller runs on its own thread, in real time
 
-    threading.Thread(target=kill, daemon=True).start()
-    t0 = time.monotonic()
-    with pytest.raises(ArmMotionError, match="control script stopped during moveL"):
-        arm.move_linear([0.45, 0.0, 0.1, np.pi, 0, 0], speed=0.05, acceleration=0.5,
-                        timeout=10.0)
-    assert time.monotonic() - t0 < 1.0
+    def sleep(seconds):
+        if len(clock.sleeps) == 10:
+            cell.c.kill_script()
+        clock.sleep(seconds)
+
+    arm = cell.arm(clock=clock, sleep=sleep, watchdog_frequency=None)
+    try:
+        with pytest.raises(ArmMotionError, match="control script stopped during moveL"):
+            arm.move_linear([0.45, 0.0, 0.1, np.pi, 0, 0], speed=0.05, acceleration=0.5,
+                            timeout=10.0)
+        assert len(clock.sleeps) <= 12  # the poll after the kill, not the 10 s timeout
+    finally:
+        arm.close()
 
 
 def test_timeout_is_motion_time_at_the_pendants_speed_scaling(arm, cell):
@@ -438,27 +444,29 @@ def test_timeout_stops_the_arm(arm, cell):
 
 
 def test_stopping_never_starves_the_watchdog_kicker(cell):
-    cell.c.stop_time = 0.6  # a synchronous stopL blocks this long
-    arm = cell.arm(watchdog_frequency=5.0)  # a kick every 0.1 s, the robot stops after 0.2 s
+    # the kicker needs the driver's lock: no wait may hold it, and no stop may block under it
+    cell.c.stop_time = 0.6  # a synchronous stopL would block this long
+    clock = FakeClock(real_sleep=1.0)
+    waits_holding_the_lock = []
+    real_stop = cell.control._stop_motion
+
+    def sleep(seconds):
+        waits_holding_the_lock.append(arm._lock._is_owned())
+        clock.sleep(seconds)
+
+    def stop_motion(name, a, asynchronous):
+        waits_holding_the_lock.append(arm._lock._is_owned() and not asynchronous)
+        real_stop(name, a, asynchronous)
+
+    cell.control._stop_motion = stop_motion
+    arm = cell.arm(clock=clock, sleep=sleep, watchdog_thread=False)
     try:
-        kicks = []
-        real_kick = cell.control.kickWatchdog
-
-        def kick():
-            kicks.append(time.monotonic())
-            return real_kick()
-
-        cell.control.kickWatchdog = kick
         with pytest.raises(ArmMotionError, match="did not finish"):
             arm.move_linear([0.45, 0.0, 0.0, np.pi, 0, 0], speed=0.05, acceleration=0.5,
                             timeout=0.05)
-        t_stop = time.monotonic()
-        time.sleep(0.1)
-        during = [k for k in kicks if k > t_stop - 0.7]
-        assert len(during) >= 4 and max(np.diff(during)) < 0.19
-        assert ("watchdog tripped",) not in cell.c.log
         arm.stop()
-        assert ("watchdog tripped",) not in cell.c.log
+        assert any(e[0] == "stopL" for e in cell.c.log)
+        assert waits_holding_the_lock and not any(waits_holding_the_lock)
     finally:
         arm.close()
 
@@ -468,9 +476,11 @@ def test_protective_stop_recovery_reuploads_and_sets_tcp_payload_watchdog_again(
     with pytest.raises(ProtectiveStopError):
         arm.move_linear([0.45, 0.0, 0.1, np.pi, 0, 0], speed=0.1, acceleration=0.5)
     assert arm.get_status().protective_stopped and not arm.get_status().ok
-    t0 = time.monotonic()
+    clock = FakeClock(real_sleep=1.0)
+    arm._clock, arm._sleep = clock, clock.sleep  # from the stop on, the driver's time is fake
+    arm._pstop_seen_at = clock()
     assert arm.recover_from_protective_stop(timeout=5.0) is True
-    assert time.monotonic() - t0 >= 0.05  # waited for the controller's unlock delay
+    assert clock.sleeps[0] == pytest.approx(ur_arm.UNLOCK_DELAY_S)  # the controller's delay
     sent = cell.dashboard_server.commands
     assert sent.index("close safety popup") < sent.index("unlock protective stop")
     names = [e[0] for e in cell.c.log]
@@ -512,10 +522,31 @@ def test_script_stopped_before_a_move_is_reuploaded_with_settings(arm, cell):
     assert cell.c.tcp == [0, 0, 0.15, 0, 0, 0] and cell.c.watchdog == 5.0
 
 
-def test_watchdog_is_set_and_kicked(arm, cell):
-    time.sleep(0.35)
-    assert arm.kicks >= 3 and arm.watchdog_alive
-    assert ("watchdog tripped",) not in cell.c.log
+def test_watchdog_alive_means_a_kick_within_two_periods(cell):
+    clock = FakeClock()
+    arm = cell.arm(clock=clock, sleep=clock.sleep, watchdog_frequency=5.0,
+                   watchdog_thread=False)
+    try:
+        assert cell.c.watchdog == 5.0 and not arm.watchdog_alive  # set, never kicked
+        arm.kick_watchdog()
+        assert arm.kicks == 1 and arm.watchdog_alive
+        clock.advance(0.4)  # two periods of 5 Hz
+        assert arm.watchdog_alive
+        clock.advance(0.001)
+        assert not arm.watchdog_alive
+        arm.kick_watchdog()
+        assert arm.kicks == 2 and arm.watchdog_alive
+    finally:
+        arm.close()
+
+
+def test_the_kicker_thread_kicks_the_watchdog(arm, cell):
+    kicked_at = cell.c.last_kick
+    deadline = time.monotonic() + 10.0  # a bound for a stalled thread, not a timing window
+    while arm.kicks < 3 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert arm.kicks >= 3 and arm._kicker.is_alive()
+    assert cell.c.last_kick > kicked_at  # the kicks reach the controller
 
 
 def test_constructor_errors_are_wrapped_with_the_fix():
