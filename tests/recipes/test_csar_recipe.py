@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -119,15 +118,25 @@ def test_resume_after_sigkill_matches_uninterrupted(tmp_path):
     killed_dir = tmp_path / "killed"
     common.insert(0, "preset=smoke")
     proc = _run_recipe(*common, f"run_dir={killed_dir}")
+    # a deterministic kill point: after the checkpoint at step 10, once step 12 is logged (the
+    # resumed run drops and logs again steps 11-12 and does the rest from step 10's state)
     latest = killed_dir / "checkpoints" / "LATEST"
+    log = killed_dir / "logs" / "csv" / "scalars" / "real" / "success_rate.csv"
+    kill_at = "after checkpoint step 10, once step 12 was logged"
+
+    def _logged_steps() -> list[int]:
+        text = log.read_text() if log.exists() else ""
+        return [int(float(row.split(",")[0])) for row in text.splitlines() if row.strip()]
+
     t0 = time.time()
-    while not latest.exists() and proc.poll() is None and time.time() - t0 < 120:
-        time.sleep(0.02)
-    delay = random.uniform(0.0, 0.5 * ref["wall_time_s"])  # a random point after checkpoint 1
-    time.sleep(delay)
+    while proc.poll() is None and time.time() - t0 < 240:
+        if latest.exists() and latest.read_text().strip() >= "step_000010" and \
+                max(_logged_steps(), default=-1) >= 12:
+            break
+        time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
     out, _ = proc.communicate()
-    assert proc.returncode == -signal.SIGKILL, f"run ended before the kill (delay {delay}):\n{out}"
+    assert proc.returncode == -signal.SIGKILL, f"run ended before the kill ({kill_at}):\n{out}"
     assert not (killed_dir / "metrics.json").exists()
 
     resumed = _run_recipe(*common, f"run_dir={killed_dir}", "resume=true")
@@ -135,7 +144,7 @@ def test_resume_after_sigkill_matches_uninterrupted(tmp_path):
     assert resumed.returncode == 0, out
     got = json.loads((killed_dir / "metrics.json").read_text())
     for key in ("history", "steps_to_threshold", "final_success", "param_checksum", "num_mixes"):
-        assert got[key] == ref[key], f"{key} differs after resume (kill after {delay:.2f} s)"
+        assert got[key] == ref[key], f"{key} differs after resume (kill {kill_at})"
     # the logs of the resumed run hold each step once, as the uninterrupted run's do
     rel = Path("logs/csv/scalars/real/success_rate.csv")
     assert (killed_dir / rel).read_text() == (tmp_path / "ref" / rel).read_text()
