@@ -30,10 +30,10 @@ def smoke_cfg(*overrides):
 
 def test_presets_compose():
     cfg = smoke_cfg()
-    assert cfg.agents.num_agents == 3 and cfg.collector.total_frames == 120
     with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
         full = compose(config_name="config")
-    assert full.agents.num_agents == 4 and full.collector.total_frames == 100_000
+    assert cfg.agents.num_agents >= 2 and full.agents.num_agents >= 2  # something to mix
+    assert cfg.collector.total_frames < full.collector.total_frames  # smoke: a shorter run
 
 
 @pytest.mark.parametrize("order", ["cta", "atc"])

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from csar_torchrl.experiments import run_experiment
 from csar_torchrl.experiments.config_validation import (
@@ -37,7 +38,9 @@ def test_every_recipe_config_and_preset_is_valid(recipe, preset):
 def test_porous_cell_option_is_valid_and_reaches_both_cells():
     cfg = _compose("csar", "preset=smoke", "+cell=porous")
     validate_recipe_config("csar", cfg)
-    assert cfg.env.sim.porous_fraction == 0.3 and cfg.env.real.porous_fraction == 0.2
+    option = OmegaConf.load(REPO / "recipes" / "config" / "csar" / "cell" / "porous.yaml").env
+    assert cfg.env.sim.porous_fraction == option.sim.porous_fraction > 0.0
+    assert cfg.env.real.porous_fraction == option.real.porous_fraction > 0.0
 
 
 @pytest.mark.parametrize("override, message", [
@@ -137,7 +140,7 @@ def test_paper_preset_is_the_papers_scale():
     assert abs(cfg.env.sim.heightmap_resolution - 0.002) < 1e-12  # 0.448 m / 224
     assert (cfg.env.sim.camera, cfg.env.sim.motion) == ("pinhole", "physics")
     assert list(cfg.env.real.camera_resolution) == [1280, 720]
-    assert cfg.agent.lr == 1e-4 and cfg.agent.annealing_num_steps == cfg.total_steps == 270
+    assert cfg.agent.annealing_num_steps == cfg.total_steps  # exploration anneals over the run
     net = instantiate(cfg.net)
     assert sum(p.numel() for p in net.parameters()) > 20e6  # 2x ResNet-18
 

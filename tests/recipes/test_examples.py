@@ -230,5 +230,7 @@ def test_l2_loss_on_unscaled_rewards_warns_and_bad_scales_raise():
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="reward_scale"):
             utils.check_loss_scale("smooth_l1", bad, 2000.0)
-    cfg = _smoke_cfg("dqn_suction")
-    assert cfg.loss.loss_function == "smooth_l1" and cfg.net.variant == "lite"
+    cfg = _smoke_cfg("dqn_suction")  # the recipe's own loss and scale pass the check
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        utils.check_loss_scale(cfg.loss.loss_function, cfg.loss.reward_scale, 2000.0)

@@ -39,7 +39,10 @@ def test_smoke_run_then_resume(tmp_path):
     _run(f"hydra.run.dir={run_dir}", "train.max_steps=8", "train.checkpoint_every=4",
          "train.success_target=1.0")
     cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
-    assert cfg["env"]["heightmap_size"] == 16 and cfg["agent"]["use_action_mask"] is False
+    smoke = yaml.safe_load((ROOT / "recipes" / "config" / "pretrain_sim" / "preset"
+                            / "smoke.yaml").read_text())
+    assert cfg["env"]["heightmap_size"] == smoke["env"]["heightmap_size"]  # the preset's, saved
+    assert isinstance(cfg["agent"]["use_action_mask"], bool)  # saved resolved, not "${...}"
     ck = RunCheckpointer(run_dir / "checkpoints")
     assert ck.latest_step() == 4  # the runner's checkpoint format, the last before the end
     state = load_checkpoint(ck.latest() / "state.pt")

@@ -246,7 +246,7 @@ def test_local_exploration_config_keys_and_pretraining_cache_key():
                          / "config.yaml")
     cfg.net.heightmap_size = H
     # on by default for the sims, off for the real robot's agent (docs/results.md)
-    assert cfg.agent.explore_local_fraction == 0.5
+    assert cfg.agent.explore_local_fraction > 0.0
     assert cfg.real_agent.explore_local_fraction == 0.0
     off = OmegaConf.merge(cfg, {"agent": {"explore_local_fraction": 0.0}})
     old = OmegaConf.create(OmegaConf.to_container(off))

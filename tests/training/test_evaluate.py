@@ -245,7 +245,8 @@ def test_real_agent_overrides_reach_the_real_robots_agent_alone(tmp_path):
     assert set(seen) == {"sim0", "real"}
     assert seen["sim0"].config["explore_local_fraction"] == 1.0
     assert seen["real"].config["explore_local_fraction"] == 0.0
-    assert seen["real"].config["eps_end"] == 0.2 and seen["sim0"].config["eps_end"] == 0.1
+    assert seen["real"].config["eps_end"] == 0.2
+    assert seen["sim0"].config["eps_end"] == cfg.agent.eps_end
     # the one agent of sim_to_real is the real robot's; shared_replay's is shared with sims
     for strategy, real_own in (("sim_to_real", True), ("shared_replay", False)):
         seen.clear()
