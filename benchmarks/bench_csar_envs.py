@@ -20,7 +20,8 @@ from omegaconf import OmegaConf
 from csar_torchrl.experiments import build_agents, build_envs, write_json
 from csar_torchrl.experiments.studies import compose_csar_config, machine_info
 from csar_torchrl.training import CSARLoop
-from csar_torchrl.training.strategies import make_topology, robot_layout
+from csar_torchrl.training.strategies import robot_layout
+from csar_torchrl.training.topology import make_topology
 
 REPO = Path(__file__).resolve().parents[1]
 

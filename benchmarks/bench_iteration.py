@@ -44,7 +44,7 @@ from csar_torchrl.envs import SimUR5Env
 from csar_torchrl.experiments.studies import machine_info
 from csar_torchrl.modules import InferenceCopy, SuctionNet, bf16_support
 from csar_torchrl.training import CSARLoop, PixelDQNAgent
-from csar_torchrl.training.strategies import make_topology
+from csar_torchrl.training.topology import make_topology
 
 RESULTS = Path(__file__).resolve().parent / "results"
 PRECISIONS = ("fp32", "bf16")

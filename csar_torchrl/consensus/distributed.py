@@ -43,12 +43,12 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from .aliases import diverged_copies
 from .collectives import DEFAULT_MAX_MESSAGE_BYTES, all_gather_flat, all_gather_json
 from .finite import NonFiniteAgentError, find_nonfinite, nonfinite_message
 from .functional import mixing_matrix_power
 from .layout import ParameterLayout, named_module_tensors
 from .process_group import ConsensusPeerError
+from .stale_copies import diverged_copies
 from .topology import Topology
 from .topology_schedule import TopologySchedule
 

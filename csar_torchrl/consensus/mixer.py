@@ -10,7 +10,7 @@ collector's policy -- reads the mixed values, whether it was built before or aft
 
 :func:`~csar_torchrl.consensus.functional.consensus_step` is the same transform, functional, on
 a stacked parameter TensorDict; the checks on the M agents are
-:mod:`csar_torchrl.consensus.agents`. (About 440 lines, 130 of them docstrings: the class's
+:mod:`csar_torchrl.consensus.agent_checks`. (About 440 lines, 130 of them docstrings: the class's
 runnable Example and the contracts of :meth:`ConsensusMixer.verify` and the CTA gradient checks.)
 """
 
@@ -22,11 +22,11 @@ from typing import TYPE_CHECKING
 import torch
 from torch import nn
 
-from . import agents as _agents
-from .aliases import diverged_copies
+from . import agent_checks
 from .finite import NonFiniteAgentError, find_nonfinite, nonfinite_message
 from .functional import mixing_matrix_power
 from .layout import ParameterLayout, named_module_tensors
+from .stale_copies import diverged_copies
 from .topology import Topology
 from .topology_schedule import TopologySchedule
 
@@ -132,7 +132,7 @@ class ConsensusMixer:
         self._scratch: dict = {}
         self._grad_hooks: list = []
         self._fresh: list[bool] = []
-        self._stacked = _agents.is_tensordict(modules_or_stacked_params)
+        self._stacked = agent_checks.is_tensordict(modules_or_stacked_params)
         if self._stacked:
             self._td = modules_or_stacked_params
             self._modules: list[nn.Module] = []
@@ -163,10 +163,10 @@ class ConsensusMixer:
         return self._m
 
     def _bind_modules(self, modules: list[nn.Module]) -> int:
-        _agents.check_modules(modules)
+        agent_checks.check_modules(modules)
         self._m = m = len(modules)
         per_agent = [self._named(mod) for mod in modules]
-        _agents.check_agent_tensors(per_agent)
+        agent_checks.check_agent_tensors(per_agent)
         ref = per_agent[0]
         self._layout = self._make_layout(list(ref), ref, stacked=False)
         return m
@@ -180,13 +180,13 @@ class ConsensusMixer:
                                block_numel=self._block_numel(size))
 
     def _td_named(self) -> dict[str, torch.Tensor]:
-        return _agents.stacked_tensors(self._td)
+        return agent_checks.stacked_tensors(self._td)
 
     def _bind_tensordict(self, td: TensorDictBase) -> int:
-        _agents.check_stacked(td)
+        agent_checks.check_stacked(td)
         self._m = td.batch_size[0]
         leaves = self._td_named()
-        names = _agents.stacked_mixed_names(leaves, include_buffers=self.include_buffers)
+        names = agent_checks.stacked_mixed_names(leaves, include_buffers=self.include_buffers)
         self._layout = self._make_layout(names, {k: leaves[k] for k in names}, stacked=True)
         return self._m
 

@@ -287,7 +287,8 @@ _FRACTION = dict(lo=0, hi=1, lo_open=True)
 def _csar_schema() -> dict[str, Any]:
     from csar_torchrl.experiments.experiment import RESET_MODES
     from csar_torchrl.experiments.run_logger import LOGGER_BACKENDS
-    from csar_torchrl.training.strategies import STRATEGIES, TOPOLOGIES
+    from csar_torchrl.training.strategies import STRATEGIES
+    from csar_torchrl.training.topology import TOPOLOGIES
 
     return {
         "seed": _seed(),
@@ -662,7 +663,7 @@ def _dqn_suction_schema() -> dict[str, Any]:
 
 
 def _csar_trainer_schema() -> dict[str, Any]:
-    from csar_torchrl.training.strategies import TOPOLOGIES
+    from csar_torchrl.training.topology import TOPOLOGIES
 
     return {
         **_example_common(),

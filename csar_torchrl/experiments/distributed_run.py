@@ -72,6 +72,7 @@ from csar_torchrl.modules import resolve_precision
 from csar_torchrl.training.checkpoint import save_checkpoint
 from csar_torchrl.training.csar import CSARLoop, derive_seed
 from csar_torchrl.training.metrics import SuccessTracker, windowed_success
+from csar_torchrl.training.pretrained import load_pretrained
 from csar_torchrl.training.runner import (
     Disagreement,
     Runner,
@@ -79,7 +80,8 @@ from csar_torchrl.training.runner import (
     instantiate_callbacks,
     param_checksum,
 )
-from csar_torchrl.training.strategies import load_pretrained, make_topology
+from csar_torchrl.training.strategies import is_real
+from csar_torchrl.training.topology import make_topology
 
 __all__ = [
     "EXIT_PEER_FAILURE",
@@ -209,7 +211,7 @@ class DistributedCSARRun(RankCollectives):
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         self.log.addHandler(fh)
         # precision "auto" resolved once per rank and reported in its start line
-        real_overrides = _plain(cfg.get("real_agent") or {}) if self.name == "real" else {}
+        real_overrides = _plain(cfg.get("real_agent") or {}) if is_real(self.name) else {}
         asked = {**_plain(cfg.agent), **real_overrides}.get("precision", "auto")
         precision = resolve_precision(str(asked), self.device, log=False)
         self.log.info("start: attempt %d, rank %d/%d drives %s, backend %s, device %s, "
@@ -225,7 +227,7 @@ class DistributedCSARRun(RankCollectives):
         # this rank's robot and agent; seeds derived from (seed, rank)
         seed = derive_seed(int(cfg.seed), ctx.rank)
         seed_everything(seed)
-        env_cfg = cfg.env.real if self.name == "real" else cfg.env.sim
+        env_cfg = cfg.env.real if is_real(self.name) else cfg.env.sim
         factory = partial(make_env, env_cfg)
         env = factory(derive_seed(seed, 0, start))
         agent = build_agents(cfg, env.action_spec, 1, agent_overrides={
@@ -299,7 +301,7 @@ class DistributedCSARRun(RankCollectives):
             "robots": [self.names[r] for r in self.members], "real_rank": cfg.get("real_rank"),
             "dropped": list(self.dropped),
             "main": "real" if "real" in self.names else self.names[0],
-            "num_sim": sum(self.names[r] != "real" for r in self.members),
+            "num_sim": sum(not is_real(self.names[r]) for r in self.members),
             "seed": int(cfg.seed),
             "steps": total, "window": window, "threshold": threshold,
             "topology": cfg.consensus.topology, "order": cfg.consensus.order,

@@ -52,6 +52,7 @@ from csar_torchrl.training.checkpoint import (
 )
 from csar_torchrl.training.csar import CSARLoop, derive_seed
 from csar_torchrl.training.metrics import SuccessTracker
+from csar_torchrl.training.pretrained import level_path, load_pretrained, pretrain_key
 from csar_torchrl.training.runner import (
     RESET_MODES,
     Disagreement,
@@ -61,13 +62,8 @@ from csar_torchrl.training.runner import (
     instantiate_callbacks,
     param_checksum,
 )
-from csar_torchrl.training.strategies import (
-    level_path,
-    load_pretrained,
-    make_topology,
-    pretrain_key,
-    robot_layout,
-)
+from csar_torchrl.training.strategies import is_real, robot_layout
+from csar_torchrl.training.topology import make_topology
 
 _log = logging.getLogger("csar_torchrl.training")
 
@@ -103,7 +99,7 @@ def make_env(env_cfg: DictConfig, seed: int):
 def build_envs(cfg: DictConfig, names: Sequence[str], *, seeds: Sequence[int] | None = None):
     """One env per robot: ``cfg.env.sim`` for ``sim*`` robots, ``cfg.env.real`` for ``real``."""
     seeds = list(range(len(names))) if seeds is None else list(seeds)
-    return [make_env(cfg.env.real if n == "real" else cfg.env.sim, s)
+    return [make_env(cfg.env.real if is_real(n) else cfg.env.sim, s)
             for n, s in zip(names, seeds, strict=True)]
 
 
@@ -257,7 +253,7 @@ def train(
     resume_from = checkpointer.latest() if resume else None
     start = checkpointer.path_step(resume_from) if resume_from is not None else 0
 
-    factories = [partial(make_env, cfg.env.real if n == "real" else cfg.env.sim)
+    factories = [partial(make_env, cfg.env.real if is_real(n) else cfg.env.sim)
                  for n in layout.names]
     envs = [f(derive_seed(seed, i, start)) for i, f in enumerate(factories)]
     # the real robot's agent may differ (cfg.real_agent: e.g. its own exploration); an agent
@@ -328,7 +324,7 @@ def train(
     save_checkpoint(run_dir / "final.pt", {
         "agents": [a.state_dict() for a in agents], "names": list(layout.names),
         "agent_of_env": list(layout.agent_of_env), "main": layout.main, "strategy": strategy})
-    sims = [n for n in layout.names if n != "real"]
+    sims = [n for n in layout.names if not is_real(n)]
     curves = {n: tracker.curve(n).tolist() for n in layout.names}
     plot = plot_run(curves, run_dir / "plots" / "success.png", threshold=threshold,
                     title=f"{strategy}, {len(sims)} sim, seed {seed}",

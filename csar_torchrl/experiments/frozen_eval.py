@@ -30,6 +30,7 @@ from csar_torchrl.experiments.run_dir import write_json
 from csar_torchrl.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from csar_torchrl.training.evaluate import HELDOUT_SEED_BASE, evaluate_policy
 from csar_torchrl.training.metrics import perfect_policy_band
+from csar_torchrl.training.strategies import is_real
 
 __all__ = [
     "FrozenEvalHook",
@@ -176,7 +177,7 @@ def load_policy(
     if q_filter != 1:
         net = QMapFilter(net, kernel=q_filter, mode=q_filter_mode).eval()
     if seal_rim_radius is not None:
-        section = cfg.env.real if robot == "real" else cfg.env.sim
+        section = cfg.env.real if is_real(robot) else cfg.env.sim
         net = SealFilter(net, rim_radius=seal_rim_radius, margin=seal_margin,
                          heightmap_resolution=float(section.heightmap_resolution)).eval()
     from torchrl.data import Categorical
@@ -193,7 +194,7 @@ def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_
 
     from csar_torchrl.experiments.experiment import make_env
 
-    kind = "real" if robot == "real" else "sim"
+    kind = "real" if is_real(robot) else "sim"
     if kind not in cfg.env:
         raise ValueError(f"the config has no env.{kind} section; cells are 'sim' or 'real'.")
     section = OmegaConf.create(OmegaConf.to_container(cfg.env[kind], resolve=True))

@@ -20,13 +20,15 @@ from csar_torchrl.training.checkpoint import (
 )
 from csar_torchrl.training.csar import CSARLoop, derive_seed
 from csar_torchrl.training.metrics import SuccessTracker, steps_to_threshold, windowed_success
+from csar_torchrl.training.pretrained import load_pretrained
 from csar_torchrl.training.strategies import (
+    REAL_ROBOT,
     STRATEGIES,
     RobotLayout,
-    load_pretrained,
-    make_topology,
+    is_real,
     robot_layout,
 )
+from csar_torchrl.training.topology import make_topology
 
 __all__ = [
     "PixelDQNAgent",
@@ -45,8 +47,10 @@ __all__ = [
     "SuccessTracker",
     "steps_to_threshold",
     "windowed_success",
+    "REAL_ROBOT",
     "STRATEGIES",
     "RobotLayout",
+    "is_real",
     "load_pretrained",
     "make_topology",
     "robot_layout",

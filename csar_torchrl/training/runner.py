@@ -34,6 +34,7 @@ from typing import Any
 import torch
 
 from csar_torchrl.training.checkpoint import capture_rng_state, restore_rng_state
+from csar_torchrl.training.strategies import is_real
 
 __all__ = [
     "DESTINATIONS",
@@ -241,7 +242,7 @@ class GroupRates:
 
     def __init__(self, names: Sequence[str]) -> None:
         self.names = list(names)
-        self.sims = [n for n in self.names if n != "real"]
+        self.sims = [n for n in self.names if not is_real(n)]
 
     def __call__(self, *, step: int, out: Any, runner: Any) -> dict[str, float]:
         scalars = {}
@@ -275,7 +276,7 @@ class ProgressBar:
     def __init__(self, *, total: int, initial: int, desc: str, names: Sequence[str]) -> None:
         from tqdm.auto import tqdm
 
-        self.sims = [n for n in names if n != "real"]
+        self.sims = [n for n in names if not is_real(n)]
         self.bar = tqdm(total=total, initial=initial, desc=desc, dynamic_ncols=True)
 
     def __call__(self, *, step: int, out: Mapping[str, Any], runner: Any) -> bool:

@@ -1,4 +1,4 @@
-"""The paper's training strategies (section IV) and the pre-trained-model cache.
+"""The paper's training strategies (section IV): which robots each runs, which agent drives each.
 
 =================  ===========================================================================
 strategy           robots (env -> agent)                              consensus
@@ -12,31 +12,29 @@ strategy           robots (env -> agent)                              consensus
                    al., NeurIPS 2021)
 =================  ===========================================================================
 
-Pre-trained models are saved once per pre-training configuration in a cache folder
-(``<cache_dir>/<key>/level_0.50.pt``; ``key`` hashes everything that changes pre-training: sim
-env, net, agent, seed, window, checkpoint period) and reused by every run and ablation.
+The consensus graph of a run is :func:`csar_torchrl.training.topology.make_topology`; the
+pre-trained start, :mod:`csar_torchrl.training.pretrained`.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
-__all__ = [
-    "STRATEGIES",
-    "RobotLayout",
-    "load_pretrained",
-    "make_topology",
-    "pretrain_key",
-    "robot_layout",
-]
+__all__ = ["REAL_ROBOT", "STRATEGIES", "RobotLayout", "is_real", "robot_layout"]
 
 STRATEGIES = ("sim_only", "sim_and_real", "sim_to_real", "shared_replay")
-TOPOLOGIES = ("star", "complete", "ring", "line", "empty")
+#: the name of the real robot in every layout (the simulated ones are ``sim0``, ``sim1``, ...)
+REAL_ROBOT = "real"
+
+
+def is_real(name: str) -> bool:
+    """True for the real robot's name, False for a simulated robot's.
+
+    Examples:
+        >>> is_real("real"), is_real("sim0")
+        (True, False)
+    """
+    return name == REAL_ROBOT
 
 
 @dataclass(frozen=True)
@@ -58,9 +56,6 @@ class RobotLayout:
     main: str
     mixes: bool
 
-    def role(self, name: str) -> str:
-        return "real" if name == "real" else "sim"
-
 
 def robot_layout(strategy: str, num_sim: int) -> RobotLayout:
     """The robots of ``strategy`` with ``num_sim`` simulated UR5s.
@@ -79,90 +74,8 @@ def robot_layout(strategy: str, num_sim: int) -> RobotLayout:
     if strategy == "sim_only":
         return RobotLayout(("sim0",), (0,), 1, "sim0", False)
     if strategy == "sim_to_real":
-        return RobotLayout(("real",), (0,), 1, "real", False)
+        return RobotLayout((REAL_ROBOT,), (0,), 1, REAL_ROBOT, False)
     if strategy == "shared_replay":
-        return RobotLayout((*sims, "real"), (0,) * (num_sim + 1), 1, "real", False)
-    return RobotLayout((*sims, "real"), tuple(range(num_sim + 1)), num_sim + 1, "real", True)
-
-
-def make_topology(
-    kind: str,
-    m: int,
-    *,
-    real_index: int | None = None,
-    weights: str = "metropolis",
-    center_self_weight: float | None = None,
-):
-    """The consensus graph over ``m`` agents.
-
-    ``"star"`` (default of the recipes) puts the real robot at the centre: it is connected with
-    every sim agent, sim agents only with it (the paper's figure). ``"complete"``, ``"ring"``,
-    ``"line"`` and ``"empty"`` (no mixing, independent learners) are the ablation's graphs.
-    Edge weights: Metropolis-Hastings (``a_mk = 1 / (1 + max(d_m, d_k))``), valid on any
-    connected graph. ``center_self_weight`` (star only) fixes the real robot's own weight in
-    ``W`` instead of Metropolis' ``1 / m`` (the self-weight study of docs/results.md).
-    """
-    from csar_torchrl.consensus import Topology
-
-    real_index = m - 1 if real_index is None else real_index
-    if center_self_weight is not None and kind != "star":
-        raise ValueError(
-            f"center_self_weight is the star centre's weight; topology {kind!r} has no centre. "
-            "Fix: set consensus.center_self_weight=null, or consensus.topology=star."
-        )
-    if kind == "star":
-        return Topology.star(m, center=real_index, weights=weights,
-                             center_self_weight=center_self_weight)
-    if kind == "complete":
-        return Topology.complete(m, weights=weights)
-    if kind == "ring":
-        return Topology.ring(m, weights=weights)
-    if kind == "line":
-        return Topology.line(m, weights=weights)
-    if kind == "empty":
-        return Topology.empty(m)
-    raise ValueError(f"topology must be one of {TOPOLOGIES}, got {kind!r}.")
-
-
-def pretrain_key(parts: Mapping[str, Any]) -> str:
-    """A short stable hash of the configuration that determines a pre-training run.
-
-    Examples:
-        >>> pretrain_key({"a": 1}) == pretrain_key({"a": 1}) != pretrain_key({"a": 2})
-        True
-    """
-    blob = json.dumps(parts, sort_keys=True, default=str).encode()
-    return hashlib.sha256(blob).hexdigest()[:12]
-
-
-def level_path(cache: Path, level: float) -> Path:
-    return Path(cache) / f"level_{float(level):.2f}.pt"
-
-
-def load_pretrained(agent: Any, state: Mapping[str, Any]) -> None:
-    """Loads a pre-trained agent state's online and target networks into ``agent``.
-
-    Only the networks are taken (optimizer state, epsilon and counters start fresh: the
-    fine-tuning phase is a new training run); the copy is in place, so a ``ConsensusMixer`` built
-    before or after still sees the agent's tensors.
-    """
-    _load_grown(agent.net, state["net"])
-    _load_grown(agent.loss_module, state["loss"])
-    averaged = getattr(agent, "averaged_net", None)
-    if averaged is not None:  # until its first update the average must be the start, not the
-        _load_grown(averaged.module, state["net"])  # initial weights (its first update copies)
-
-
-def _load_grown(module: Any, state: Mapping[str, Any]) -> None:
-    """``module.load_state_dict(state)``, where ``module`` may also hold a
-    :class:`~csar_torchrl.modules.SuctionNet` refinement the start lacks (a start pre-trained
-    with ``refine_width=0``): those parameters keep their initial values, whose residual is
-    zero, so the loaded net computes the start's Q map. Any other difference is an error."""
-    missing, unexpected = module.load_state_dict(state, strict=False)
-    grown = [k for k in missing if ".refine." in f".{k}"]
-    if unexpected or len(grown) != len(missing):
-        others = [k for k in missing if k not in grown]
-        raise RuntimeError(
-            f"the pre-trained state does not fit this agent's network: missing "
-            f"{others[:3]}, unexpected {list(unexpected)[:3]}; pre-train with the same net "
-            "config (only a SuctionNet refinement may be added after pre-training).")
+        return RobotLayout((*sims, REAL_ROBOT), (0,) * (num_sim + 1), 1, REAL_ROBOT, False)
+    return RobotLayout((*sims, REAL_ROBOT), tuple(range(num_sim + 1)), num_sim + 1, REAL_ROBOT,
+                       True)

@@ -535,7 +535,7 @@ def test_the_frozen_curve_starts_at_step_0_keeps_each_policy_and_changes_nothing
 
 
 def test_a_pretrained_start_is_also_the_averaged_net_until_its_first_update():
-    from csar_torchrl.training.strategies import load_pretrained
+    from csar_torchrl.training.pretrained import load_pretrained
 
     env = SimUR5Env(**SIM32)
     torch.manual_seed(0)
@@ -554,7 +554,7 @@ def test_frozen_pretraining_levels_measure_every_k_steps_and_leave_training_unch
 
     import numpy as np
 
-    from csar_torchrl.training.strategies import level_path
+    from csar_torchrl.training.pretrained import level_path
 
     cfg = _standin_cfg(tmp_path)
     calls = []
