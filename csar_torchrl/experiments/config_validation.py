@@ -237,7 +237,6 @@ _POSITIVE = dict(lo=0, lo_open=True)
 def _real_env_kwargs() -> Kwargs:
     """``env.real``: RealUR5Env's keyword arguments, its option groups as sub-sections."""
     from csar_torchrl.envs.real import RealUR5Env, backend_options
-    from csar_torchrl.envs.real.real_env import _MOVED
 
     def options(cls: type, rules: dict[str, Rule]) -> Kwargs:
         return Kwargs(rules, target=cls, null=True)
@@ -264,9 +263,7 @@ def _real_env_kwargs() -> Kwargs:
         "recovery": options(backend_options.RecoveryOptions, {
             "max_attempts": Int(1, 100), "timeout": Float(**_POSITIVE, doc="seconds")}),
     }
-    hints = {k: f"it is now {v}, e.g. +env.real.{v.split('=')[0]}.{k}=..."
-             for k, v in _MOVED.items()}
-    return Kwargs(rules, closed=(RealUR5Env,), hints=hints)
+    return Kwargs(rules, closed=(RealUR5Env,))
 
 
 _NET_RULES = {

@@ -213,15 +213,7 @@ def _check_target_updater(loss_module: LossModule, args) -> None:
             "SoftTargetUpdate(loss, tau=tau), which copy them too."), stacklevel=2)
 
 
-def _check_every(every: int | None, interval: int | None, where: str) -> int:
-    if interval is not None:
-        if every is not None:
-            raise TypeError(f"{where}: give every= only (interval= is its old name).")
-        warnings.warn(f"{where}(interval=k) is now {where}(every=k) (same behaviour: a copy "
-                      "after steps k, 2k, ...; TorchRL's HardUpdate(value_network_update_"
-                      "interval=k) copies after steps k+1, 2(k+1), ...).", FutureWarning,
-                      stacklevel=3)
-        every = interval
+def _check_every(every: int | None, where: str) -> int:
     every = 10 if every is None else every
     if isinstance(every, bool) or int(every) != every or every < 1:
         raise ValueError(f"{where}: every must be an integer >= 1 optimizer step, got {every!r}.")
@@ -250,7 +242,6 @@ class HardTargetUpdate(HardUpdate):
     Keyword Args:
         every (int): copy after this many ``step()`` calls (>= 1; default 10).
         include_buffers (bool): copy the buffers too.
-        interval (int): the old name of ``every`` (same meaning; a ``FutureWarning``).
 
     Examples:
         >>> from torchrl.data import Categorical
@@ -272,8 +263,8 @@ class HardTargetUpdate(HardUpdate):
     """
 
     def __init__(self, loss_module: LossModule, *, every: int | None = None,
-                 include_buffers: bool = True, interval: int | None = None) -> None:
-        every = _check_every(every, interval, "HardTargetUpdate")
+                 include_buffers: bool = True) -> None:
+        every = _check_every(every, "HardTargetUpdate")
         super().__init__(loss_module, value_network_update_interval=every - 1)
         self.every = every
         self.include_buffers = bool(include_buffers)
@@ -340,7 +331,7 @@ class SoftTargetUpdate(SoftUpdate):
 
 def make_target_updater(
     loss_module: LossModule, *, kind: str = "hard", every: int | None = None,
-    tau: float = 0.05, interval: int | None = None,
+    tau: float = 0.05,
 ) -> HardTargetUpdate | SoftTargetUpdate:
     """The target updater of a loss; both copy the BatchNorm statistics too.
 
@@ -352,7 +343,6 @@ def make_target_updater(
             default 10); ``"soft"``: :class:`SoftTargetUpdate` (Polyak with ``tau``).
         every (int): the hard update's period in optimizer steps.
         tau (float): the soft update's rate.
-        interval (int): the old name of ``every`` (same meaning; a ``FutureWarning``).
 
     Examples:
         >>> from torchrl.data import Categorical
@@ -364,7 +354,7 @@ def make_target_updater(
         10
     """
     if kind == "hard":
-        every = _check_every(every, interval, "make_target_updater")
+        every = _check_every(every, "make_target_updater")
         return HardTargetUpdate(loss_module, every=every)
     if kind == "soft":
         return SoftTargetUpdate(loss_module, tau=tau)

@@ -214,9 +214,8 @@ def test_issue_reproductions_are_refused_by_the_validator(override, message):
      "env.real.pick.grip_timeout=-1: must be a finite number > 0"),
     ("+env.real.motion.speed=1", "env.real.motion.speed: unknown key (MotionOptions takes"),
     ("agent.prioritized=1", "agent.prioritized=1: must be true or false, not an integer"),
-    # RealUR5Env's **kwargs only catch renamed options: unknown keys are caught here, not later
+    # unknown keys are caught here, before any env is built
     ("+env.real.travel_speed=0.3", "env.real.travel_speed: unknown key (RealUR5Env takes"),
-    ("+env.real.travel_speed=0.3", "e.g. +env.real.motion.travel_speed="),
     ("+env.real.num_object=3", "env.real.num_object: unknown key (RealUR5Env takes"),
     # across keys: the net's smallest heightmap, the envs' size, the replays' memory
     ("net.lite_stride=8 net.heightmap_size=8",

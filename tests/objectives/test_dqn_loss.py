@@ -186,17 +186,6 @@ def test_hard_update_timing_against_torchrls(k):
         list(range(k, n + 1, k))
 
 
-def test_interval_is_the_old_name_of_every():
-    _, loss = _setup()
-    with pytest.warns(FutureWarning, match="every="):
-        old = HardTargetUpdate(loss, interval=4)
-    assert old.every == 4 and old.value_network_update_interval == 3
-    with pytest.warns(FutureWarning, match="every="):
-        assert make_target_updater(_setup()[1], interval=4).every == 4
-    with pytest.raises(TypeError, match="every= only"):
-        HardTargetUpdate(_setup()[1], every=4, interval=4)
-
-
 def _bn_buffers(tensordict):
     return {k: v for k, v in tensordict.items(True, True)
             if k[-1] in ("running_mean", "running_var")}

@@ -46,24 +46,6 @@ from csar_torchrl.envs.suction_env import SuctionPickEnv
 # (re-exported from their modules, not documented twice)
 __all__ = ["RealUR5Env"]
 
-#: keywords of the flat backend options before they were grouped, and where each went
-_MOVED = {
-    "reset_mode": "reset=ResetOptions(mode=...)",
-    "operator_prompt": "reset=ResetOptions(operator_prompt=...)",
-    "placement_margin": "reset=ResetOptions(placement_margin=...)",
-    "free_spot_samples": "reset=ResetOptions(free_spot_samples=...)",
-    "max_recovery_attempts": "recovery=RecoveryOptions(max_attempts=...)",
-    "recovery_timeout": "recovery=RecoveryOptions(timeout=...)",
-    "approach_height": "pick=PickOptions(approach_height=...)",
-    "press_depth": "pick=PickOptions(press_depth=...)",
-    "lift_height": "pick=PickOptions(lift_height=...)",
-    "grip_timeout": "pick=PickOptions(grip_timeout=...)",
-    "travel_speed": "motion=MotionOptions(travel_speed=...)",
-    "travel_acceleration": "motion=MotionOptions(travel_acceleration=...)",
-    "descent_speed": "motion=MotionOptions(descent_speed=...)",
-}
-
-
 class RealUR5Env(SuctionPickEnv):
     """The real UR5 suction env: same keys, shapes and dtypes as :class:`SimUR5Env`.
 
@@ -148,12 +130,7 @@ class RealUR5Env(SuctionPickEnv):
         batch_size: Sequence[int] | None = None,
         run_type_checks: bool = False,
         allow_done_after_reset: bool = False,
-        **moved,
     ):
-        if moved:
-            fixes = "; ".join(f"{k}= is now {_MOVED[k]}" if k in _MOVED else f"{k}= is unknown"
-                              for k in moved)
-            raise TypeError(f"RealUR5Env: {fixes} (csar_torchrl.envs.real.backend_options).")
         if reward_measure(make_reward(reward)) == "clearance":
             raise ValueError(
                 "reward='clearance' pays a pick by the rim's play on the top, which only a "

@@ -38,13 +38,6 @@ def test_options_refuse_bad_values_naming_the_field(make, message):
         make()
 
 
-def test_the_old_flat_keywords_say_where_they_went():
-    with pytest.raises(TypeError, match=r"reset_mode= is now reset=ResetOptions\(mode=...\)"):
-        RealUR5Env.fast(reset_mode="none")
-    with pytest.raises(TypeError, match="max_recovery_attempts= is now recovery="):
-        RealUR5Env.fast(max_recovery_attempts=2)
-
-
 def test_cube_bin_slots_are_rows_beside_the_workspace_and_match_the_simulated_cell():
     slots = cube_bin_slots(WS, 7, 0.065)
     (x0, _), (y0, _), _ = WS.bounds
