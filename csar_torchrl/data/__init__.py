@@ -8,7 +8,6 @@ from csar_torchrl.data.replay import (
     transition_transform,
 )
 from csar_torchrl.data.replay_dump import (
-    EMPTY_MARKER,
     ReplayDumpError,
     dump_replay_atomic,
     load_replay_dump,
@@ -17,7 +16,6 @@ from csar_torchrl.data.replay_dump import (
 __all__ = [
     "RandomD4",
     "d4_transform",
-    "EMPTY_MARKER",
     "TRANSITION_KEYS",
     "CompactTransition",
     "transition_transform",

@@ -24,10 +24,7 @@ from torchrl.data import PrioritizedSampler, RandomSampler, TensorDictReplayBuff
 from csar_torchrl.atomic_io import fsync_dir, fsync_tree
 from csar_torchrl.json_files import read_json
 
-__all__ = ["EMPTY_MARKER", "ReplayDumpError", "dump_replay_atomic", "load_replay_dump"]
-
-EMPTY_MARKER = "EMPTY"  # marker of empty dumps in the pre-v2 format (no longer written)
-
+__all__ = ["ReplayDumpError", "dump_replay_atomic", "load_replay_dump"]
 
 REPLAY_FORMAT = "csar_torchrl-replay"
 REPLAY_FORMAT_VERSION = 2

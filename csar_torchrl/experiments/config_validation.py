@@ -2,15 +2,15 @@
 
 Every recipe calls :func:`validate_recipe_config` with its name first, so a bad
 value fails in a second with a message naming the key, the value and the valid range, instead of
-after the sim pre-training (``checkpoint.every=0`` used to be a ZeroDivisionError at the first
-checkpoint, ``reality_gap=nan`` trained on blank observations). Unknown keys (typos) are errors
+after the sim pre-training (unchecked, ``checkpoint.every=0`` is a ZeroDivisionError at the
+first checkpoint, ``reality_gap=nan`` trains on blank observations). Unknown keys (typos) are errors
 too, with the closest known key suggested; in a section of keyword arguments (``env.sim``,
 ``net``, ``agent``) the known keys are the parameters of the class it builds.
 
 Every size, count and seed has an upper bound too (the named constants below, each with why
-its number): ``seed=2**70`` used to pass and overflow in ``seed_everything`` after the
-pre-training had written its cache, ``agent.batch_size=10**9`` to grow until the machine ran out
-of memory. Floats must be finite, booleans real booleans (hydra reads ``maybe`` as a string), a
+its number): unchecked, ``seed=2**70`` overflows in ``seed_everything`` after the
+pre-training has written its cache, and ``agent.batch_size=10**9`` grows until the machine runs
+out of memory. Floats must be finite, booleans real booleans (hydra reads ``maybe`` as a string), a
 number given to a string choice is told it must be a string. Checks across keys: the heightmap
 is the net's size and big enough for its trunks
 (:func:`~csar_torchrl.modules.min_heightmap_size`), and every agent's in-memory replay fits in

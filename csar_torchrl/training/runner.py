@@ -156,7 +156,7 @@ class Runner:
         self.tracker.load_state_dict(state["tracker"])
         if self.mixer is not None:
             self.mixer.load_state_dict(state["mixer"])
-        # checkpoints from before the curves were kept: the curves start NaN-padded
+        # a checkpoint without curves: they start NaN-padded
         self.curves = {n: {k: list(v) for k, v in c.items()}
                        for n, c in state.get("curves", {}).items()}
         self.iteration_time_s = [float(v) for v in state.get("iteration_time_s", [])]

@@ -97,7 +97,7 @@ def test_identity_mix_and_check_finite_false_do_not_check():
     with torch.no_grad():
         nets[0][0].weight[0, 0] = float("nan")
     ConsensusMixer(nets, Topology.empty(2)).mix()  # W = I writes nothing: nothing to spread
-    ConsensusMixer(nets, Topology.complete(2), check_finite=False).mix()  # the old behaviour
+    ConsensusMixer(nets, Topology.complete(2), check_finite=False).mix()  # unchecked: it spreads
     assert torch.isnan(nets[1][0].weight[0, 0])
 
 

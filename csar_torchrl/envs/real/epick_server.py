@@ -14,7 +14,7 @@ not from this package's client:
   ``VAR value`` and a newline (ur_rtde's ``getVars`` splits several replies at ``\\n``); a
   value the gripper cannot give (e.g. during an emergency stop) is answered ``VAR ?`` (ur_rtde:
   "reading a variable does not return a value but a questionmark"). A name the URCap does not
-  know (the old ``PR``/``SP``/``FR``/``PO``/``VAS``) is answered ``?``: the sources do not show
+  know (``PR``/``SP``/``FR``/``PO``/``VAS``, say) is answered ``?``: the sources do not show
   those bytes; what they do establish, and what the tests rely on, is that it is not ``ack``
   and carries no value.
 * **Modbus RTU** (:class:`EPickRTUSlave`): slave 9, FC16 (write multiple registers) at 0x03E8

@@ -658,7 +658,7 @@ def test_the_arm_gets_the_checked_values_not_a_second_read():
 
 @pytest.mark.parametrize("reading", [1e308, -1e308, 1e200])
 def test_a_wild_but_finite_joint_reading_refuses_the_joint_move(reading):
-    # |q - q0| sums to inf: the sample count cannot be computed (it used to raise OverflowError)
+    # |q - q0| sums to inf: the sample count cannot be computed (a plain int() overflows)
     arm = RecordingArm(np.full(6, reading))
     with pytest.raises(UnsafeCommandError, match="too long to check"):
         SafetyLayer(arm).move_joint(KinematicArm().home_q, speed=0.5, acceleration=0.5)
