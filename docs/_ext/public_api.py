@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import sys
 
 from docutils import nodes
 from docutils.statemachine import StringList
+from sphinx.pycode import ModuleAnalyzer
 from sphinx.util.docutils import SphinxDirective
 from sphinx.util.nodes import nested_parse_with_titles
 
@@ -35,6 +37,20 @@ def _first_paragraph(doc: str | None) -> list[str]:
             break
         out.append(line)
     return out
+
+
+def _constant_doc(package: str, name: str, obj) -> list[str]:
+    """The ``#:`` comment of ``name`` in the (sub-)module of ``package`` that defines it."""
+    for mod_name in sorted(m for m in sys.modules if m == package or m.startswith(package + ".")):
+        if getattr(sys.modules[mod_name], name, None) is not obj:
+            continue
+        try:
+            docs = ModuleAnalyzer.for_module(mod_name).find_attr_docs()
+        except Exception:  # noqa: BLE001 - no source: no comment
+            continue
+        if ("", name) in docs:
+            return [line for line in docs[("", name)] if line.strip()]
+    return []
 
 
 class PublicAPI(SphinxDirective):
@@ -84,7 +100,9 @@ class PublicAPI(SphinxDirective):
         if constants:
             lines += [".. rubric:: Constants", ""]
             for name in constants:
-                lines += [f".. autodata:: {package}.{name}", ""]
+                obj = getattr(module, name)
+                lines += [f".. py:data:: {package}.{name}", f"   :value: {obj!r}", ""]
+                lines += [f"   {line}" for line in _constant_doc(package, name, obj)] + [""]
         container = nodes.section()
         container.document = self.state.document
         nested_parse_with_titles(self.state, StringList(lines, source=f"<public-api {package}>"),
