@@ -44,6 +44,7 @@ from csar_torchrl.experiments.run_logger import logger_from_config
 from csar_torchrl.training.agent import PixelDQNAgent
 from csar_torchrl.training.csar import CSARLoop, derive_seed
 from csar_torchrl.training.metrics import SuccessTracker
+from csar_torchrl.training.pretrained import load_pretrained
 from csar_torchrl.training.runner import (
     RESET_MODES,
     Disagreement,
@@ -51,7 +52,8 @@ from csar_torchrl.training.runner import (
     RunResult,
     param_checksum,
 )
-from csar_torchrl.training.strategies import load_pretrained, make_topology
+from csar_torchrl.training.strategies import is_real
+from csar_torchrl.training.topology import make_topology
 
 _log = logging.getLogger("csar_torchrl.training")
 
@@ -88,7 +90,7 @@ def seed_everything(seed: int) -> None:
 
 def env_section(cfg: DictConfig, robot: str) -> DictConfig:
     """The env config of ``robot``: ``cfg.env.real`` for ``"real"``, ``cfg.env.sim`` else."""
-    return cfg.env.real if robot == "real" else cfg.env.sim
+    return cfg.env.real if is_real(robot) else cfg.env.sim
 
 
 def make_env(env_cfg: DictConfig, seed: int):
@@ -277,7 +279,7 @@ def run_summary(parts: RunParts, cfg: DictConfig, *, strategy: str, main: str, s
     robots = list(per_robot)
     return {
         "strategy": strategy,
-        "num_sim": sum(n != "real" for n in robots),
+        "num_sim": sum(not is_real(n) for n in robots),
         "seed": int(seed),
         "steps": len(per_robot[main]["history"]) if steps is None else int(steps),
         "main": main,

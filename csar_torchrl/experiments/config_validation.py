@@ -2,15 +2,15 @@
 
 Every recipe calls :func:`validate_recipe_config` with its name first, so a bad
 value fails in a second with a message naming the key, the value and the valid range, instead of
-after the sim pre-training (``checkpoint.every=0`` used to be a ZeroDivisionError at the first
-checkpoint, ``reality_gap=nan`` trained on blank observations). Unknown keys (typos) are errors
+after the sim pre-training (unchecked, ``checkpoint.every=0`` is a ZeroDivisionError at the
+first checkpoint, ``reality_gap=nan`` trains on blank observations). Unknown keys (typos) are errors
 too, with the closest known key suggested; in a section of keyword arguments (``env.sim``,
 ``net``, ``agent``) the known keys are the parameters of the class it builds.
 
 Every size, count and seed has an upper bound too (the named constants below, each with why
-its number): ``seed=2**70`` used to pass and overflow in ``seed_everything`` after the
-pre-training had written its cache, ``agent.batch_size=10**9`` to grow until the machine ran out
-of memory. Floats must be finite, booleans real booleans (hydra reads ``maybe`` as a string), a
+its number): unchecked, ``seed=2**70`` overflows in ``seed_everything`` after the
+pre-training has written its cache, and ``agent.batch_size=10**9`` grows until the machine runs
+out of memory. Floats must be finite, booleans real booleans (hydra reads ``maybe`` as a string), a
 number given to a string choice is told it must be a string. Checks across keys: the heightmap
 is the net's size and big enough for its trunks
 (:func:`~csar_torchrl.modules.min_heightmap_size`), and every agent's in-memory replay fits in
@@ -238,7 +238,6 @@ def _real_env_kwargs() -> Kwargs:
     """``env.real``: RealUR5Env's keyword arguments, its option groups as sub-sections."""
     from csar_torchrl.envs.real import RealUR5Env
     from csar_torchrl.envs.real.cell import backend_options
-    from csar_torchrl.envs.real.real_env import _MOVED
 
     def options(cls: type, rules: dict[str, Rule]) -> Kwargs:
         return Kwargs(rules, target=cls, null=True)
@@ -265,9 +264,7 @@ def _real_env_kwargs() -> Kwargs:
         "recovery": options(backend_options.RecoveryOptions, {
             "max_attempts": Int(1, 100), "timeout": Float(**_POSITIVE, doc="seconds")}),
     }
-    hints = {k: f"it is now {v}, e.g. +env.real.{v.split('=')[0]}.{k}=..."
-             for k, v in _MOVED.items()}
-    return Kwargs(rules, closed=(RealUR5Env,), hints=hints)
+    return Kwargs(rules, closed=(RealUR5Env,))
 
 
 _NET_RULES = {
@@ -288,7 +285,8 @@ _FRACTION = dict(lo=0, hi=1, lo_open=True)
 def _csar_schema() -> dict[str, Any]:
     from csar_torchrl.experiments.run_logger import LOGGER_BACKENDS
     from csar_torchrl.training.runner import RESET_MODES
-    from csar_torchrl.training.strategies import STRATEGIES, TOPOLOGIES
+    from csar_torchrl.training.strategies import STRATEGIES
+    from csar_torchrl.training.topology import TOPOLOGIES
 
     return {
         "seed": _seed(),
@@ -663,7 +661,7 @@ def _dqn_suction_schema() -> dict[str, Any]:
 
 
 def _csar_trainer_schema() -> dict[str, Any]:
-    from csar_torchrl.training.strategies import TOPOLOGIES
+    from csar_torchrl.training.topology import TOPOLOGIES
 
     return {
         **_example_common(),

@@ -73,6 +73,7 @@ from csar_torchrl.training.checkpoint import save_checkpoint
 from csar_torchrl.training.csar import derive_seed
 from csar_torchrl.training.metrics import windowed_success
 from csar_torchrl.training.runner import StepLogLine, param_checksum
+from csar_torchrl.training.strategies import is_real
 
 __all__ = [
     "EXIT_PEER_FAILURE",
@@ -218,7 +219,7 @@ class DistributedCSARRun(RankCollectives):
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         self.log.addHandler(fh)
         # precision "auto" resolved once per rank and reported in its start line
-        real_overrides = plain(cfg.get("real_agent") or {}) if self.name == "real" else {}
+        real_overrides = plain(cfg.get("real_agent") or {}) if is_real(self.name) else {}
         asked = {**plain(cfg.agent), **real_overrides}.get("precision", "auto")
         precision = resolve_precision(str(asked), self.device, log=False)
         self.log.info("start: attempt %d, rank %d/%d drives %s, backend %s, device %s, "

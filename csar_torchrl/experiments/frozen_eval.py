@@ -51,7 +51,7 @@ from csar_torchrl.training.metrics import (
     perfect_policy_band,
     steps_to_frozen_threshold,
 )
-from csar_torchrl.training.strategies import robot_layout
+from csar_torchrl.training.strategies import is_real, robot_layout
 
 __all__ = [
     "FrozenEvalHook",
@@ -198,7 +198,7 @@ def load_policy(
 
 def make_eval_env(cfg, robot: str, object_set: str, *, seed: int = HELDOUT_SEED_BASE):
     """The eval env of a cell: the run's ``env.sim`` / ``env.real`` with ``object_set``."""
-    kind = "real" if robot == "real" else "sim"
+    kind = "real" if is_real(robot) else "sim"
     if kind not in cfg.env:
         raise ValueError(f"the config has no env.{kind} section; cells are 'sim' or 'real'.")
     section = OmegaConf.create(OmegaConf.to_container(cfg.env[kind], resolve=True))

@@ -33,7 +33,7 @@ from csar_torchrl.experiments.run_dir import write_json
 from csar_torchrl.modules import resolve_precision
 from csar_torchrl.training.checkpoint import capture_rng_state, restore_rng_state, save_checkpoint
 from csar_torchrl.training.runner import GroupRates, ProgressBar
-from csar_torchrl.training.strategies import robot_layout
+from csar_torchrl.training.strategies import is_real, robot_layout
 
 __all__ = ["LevelSaver", "level_path", "train"]
 
@@ -225,7 +225,7 @@ def train(
         "agents": [a.state_dict() for a in parts.agents], "names": list(layout.names),
         "agent_of_env": list(layout.agent_of_env), "main": layout.main, "strategy": strategy})
     tracker, runner = parts.tracker, parts.runner
-    sims = [n for n in layout.names if n != "real"]
+    sims = [n for n in layout.names if not is_real(n)]
     plot = plot_run({n: tracker.curve(n).tolist() for n in layout.names},
                     run_dir / "plots" / "success.png", threshold=float(cfg.metrics.threshold),
                     title=f"{strategy}, {len(sims)} sim, seed {seed}",

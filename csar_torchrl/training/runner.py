@@ -35,6 +35,7 @@ from typing import Any, Protocol
 import torch
 
 from csar_torchrl.training.checkpoint import capture_rng_state, restore_rng_state
+from csar_torchrl.training.strategies import is_real
 
 __all__ = [
     "Checkpointer",
@@ -167,7 +168,7 @@ class Runner:
         self.tracker.load_state_dict(state["tracker"])
         if self.mixer is not None:
             self.mixer.load_state_dict(state["mixer"])
-        # checkpoints from before the curves were kept: the curves start NaN-padded
+        # a checkpoint without curves: they start NaN-padded
         self.curves = {n: {k: list(v) for k, v in c.items()}
                        for n, c in state.get("curves", {}).items()}
         self.iteration_time_s = [float(v) for v in state.get("iteration_time_s", [])]
@@ -253,7 +254,7 @@ class GroupRates:
 
     def __init__(self, names: Sequence[str]) -> None:
         self.names = list(names)
-        self.sims = [n for n in self.names if n != "real"]
+        self.sims = [n for n in self.names if not is_real(n)]
 
     def __call__(self, *, step: int, out: Any, runner: Any) -> dict[str, float]:
         scalars = {}
@@ -287,7 +288,7 @@ class ProgressBar:
     def __init__(self, *, total: int, initial: int, desc: str, names: Sequence[str]) -> None:
         from tqdm.auto import tqdm
 
-        self.sims = [n for n in names if n != "real"]
+        self.sims = [n for n in names if not is_real(n)]
         self.bar = tqdm(total=total, initial=initial, desc=desc, dynamic_ncols=True)
 
     def __call__(self, *, step: int, out: Mapping[str, Any], runner: Any) -> bool:
