@@ -18,7 +18,8 @@ import torch
 from omegaconf import OmegaConf
 
 from csar_torchrl.experiments import build_agents, build_envs, write_json
-from csar_torchrl.experiments.studies import compose_csar_config, machine_info
+from csar_torchrl.experiments.recipe_config import compose_recipe_config
+from csar_torchrl.experiments.studies import machine_info
 from csar_torchrl.training import CSARLoop
 from csar_torchrl.training.strategies import make_topology, robot_layout
 
@@ -61,7 +62,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=30)
     args = p.parse_args()
     torch.set_num_threads(1)
-    cfg = compose_csar_config(REPO / "recipes" / "config" / "csar")
+    cfg = compose_recipe_config(REPO / "recipes" / "config" / "csar")
     envs = build_envs(cfg, robot_layout("sim_and_real", 3).names)
     res = {"envs_serial_s": _time_envs(envs, args.steps, None)}
     with ThreadPoolExecutor(len(envs)) as pool:

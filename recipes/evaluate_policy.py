@@ -4,6 +4,8 @@
     python recipes/evaluate_policy.py run_dir=runs/csar/<run> robot=sim0 step=150
     python recipes/evaluate_policy.py                                      # baselines only
     python recipes/evaluate_policy.py preset=smoke                         # < 1 min
+    python recipes/evaluate_policy.py csar_preset=reference \
+        'csar_overrides=["env.real.reality_gap=2"]' cells=[real]   # baselines, another cell
     python recipes/evaluate_policy.py run_dir=... d4_average=true avoid_failed_radius=2
     python recipes/evaluate_policy.py run_dir=... seal_rim_radius=cell   # + the seal filter
     python recipes/evaluate_policy.py run_dir=... porous_fraction=0.3    # porous objects
@@ -29,7 +31,8 @@ from csar_torchrl.experiments.frozen_eval import (
     load_policy,
     plot_eval_table,
 )
-from csar_torchrl.experiments.studies import compose_csar_config, machine_info
+from csar_torchrl.experiments.recipe_config import compose_recipe_config
+from csar_torchrl.experiments.studies import machine_info
 from csar_torchrl.training.evaluate import make_baselines
 
 CSAR_CONFIG = Path(__file__).resolve().parent / "config" / "csar"
@@ -70,7 +73,8 @@ def main(cfg: DictConfig) -> None:
                 seal_rim_radius=cell_rim_radius(env) if rim == "cell" else float(rim))
         out = Path(cfg.out_dir or run / "eval")
     else:
-        env_cfg = compose_csar_config(CSAR_CONFIG, preset=cfg.csar_preset)
+        env_cfg = compose_recipe_config(CSAR_CONFIG, [f"preset={cfg.csar_preset}",
+                                                      *cfg.csar_overrides])
         out = Path(cfg.out_dir or "runs/evaluate_policy")
     if cfg.porous_fraction is not None:
         env_cfg = with_porous_cells(env_cfg, cfg.porous_fraction)

@@ -23,8 +23,9 @@ from csar_torchrl.experiments import build_agents, run_experiment, write_json
 from csar_torchrl.experiments.config_validation import validate_recipe_config
 from csar_torchrl.experiments.frozen_eval import load_final_agent_state
 from csar_torchrl.experiments.plotting import plot_bars
+from csar_torchrl.experiments.recipe_config import compose_recipe_config
 from csar_torchrl.experiments.run_dir import has_checkpoint
-from csar_torchrl.experiments.studies import compose_csar_config, machine_info
+from csar_torchrl.experiments.studies import machine_info
 from csar_torchrl.training.evaluate import evaluate_policy
 
 CSAR_CONFIG = Path(__file__).resolve().parent / "config" / "csar"
@@ -40,8 +41,8 @@ def main(cfg: DictConfig) -> None:
         csar_cfg = OmegaConf.load(run / "config.yaml")
     else:
         again = "resume=true" if has_checkpoint(run) else "overwrite=true"  # an interrupted one
-        csar_cfg = compose_csar_config(CSAR_CONFIG, preset=cfg.csar_preset, overrides=[
-            *cfg.csar_overrides, f"run_dir={run}", again])
+        csar_cfg = compose_recipe_config(CSAR_CONFIG, [
+            f"preset={cfg.csar_preset}", *cfg.csar_overrides, f"run_dir={run}", again])
         validate_recipe_config("csar", csar_cfg)
         if not (run / "final.pt").is_file():
             run_experiment(csar_cfg)

@@ -9,18 +9,23 @@ per seed), so the per-seed differences ``d_i = b_i - a_i`` carry the comparison.
   ``2^n`` sign patterns (exact for ``n <= MAX_EXACT_SEEDS``). The smallest p it can give is
   ``2 / 2^n``: 0.0625 at 5 seeds, 0.002 at 10 — so a study that claims p < 0.05 needs >= 6
   paired seeds, and one that reports fewer says "cannot tell".
+
+:func:`paired_contrasts` applies it to a study's variants (run summaries grouped by variant, as
+:func:`~csar_torchrl.experiments.studies.study_report` groups them): each against a reference,
+paired by seed, on the frozen metrics of :data:`CONTRAST_METRICS`.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-__all__ = ["MAX_EXACT_SEEDS", "min_sign_flip_p", "paired_contrast", "sign_flip_p", "t975"]
+__all__ = ["CONTRAST_METRICS", "MAX_EXACT_SEEDS", "min_sign_flip_p", "paired_contrast",
+           "paired_contrasts", "sign_flip_p", "t975", "variant_named"]
 
 #: 2^20 sign patterns (~1 M) are enumerated in well under a second
 MAX_EXACT_SEEDS = 20
@@ -119,3 +124,69 @@ def paired_contrast(a: Sequence[float | None], b: Sequence[float | None]) -> dic
             "signs": {">0": int((d > 0).sum()), "=0": int((d == 0).sum()),
                       "<0": int((d < 0).sum())},
             "diffs": d.tolist()}
+
+
+#: the per-seed quantities a contrast compares: name -> f(run summary with "frozen", cell)
+CONTRAST_METRICS = ("frozen_steps_to_threshold", "frozen_auc", "frozen_final_success")
+
+
+def _contrast_value(summary: Mapping[str, Any], metric: str, cell: str) -> float | None:
+    fz = summary.get("frozen") or {}
+    if metric == "frozen_steps_to_threshold":  # censored at the run length: never -> T
+        if cell not in fz.get("final_success", {}):
+            return None
+        hit = fz["steps_to_threshold"].get(cell)
+        return float(summary["steps"] if hit is None else hit)
+    if metric == "frozen_auc":
+        v = fz.get("auc", {}).get(cell)
+        return None if v is None else float(v)
+    v = fz.get("final_success", {}).get(cell)
+    return None if v is None else float(v)
+
+
+def variant_named(name: str | None, variants: Mapping[str, Sequence[str]]) -> str | None:
+    """The variant label ``name`` means: a label, a swept ``key=value`` or a bare value."""
+    if name is None or name in variants:
+        return name
+    hits = [label for label, values in variants.items()
+            if name in values or name in [v.split("=", 1)[-1] for v in values]]
+    if len(hits) == 1:
+        return hits[0]
+    raise ValueError(f"contrast reference {name!r} names {len(hits)} variants of the study; "
+                     f"give one of {list(variants)} (or its key=value).")
+
+
+def paired_contrasts(grouped: Mapping[str, Sequence[Mapping[str, Any]]], *,
+                     reference: str | None = None,
+                     cells: Mapping[str, str] | None = None) -> list[dict[str, Any]]:
+    """Every variant against ``reference`` (default: the first), paired by seed.
+
+    For each metric of :data:`CONTRAST_METRICS` on its cell (``cells``: metric -> cell;
+    default ``real/cubes`` for steps and AUC, ``real/novel`` for final success), the paired
+    difference variant - reference over the seeds both have
+    (:func:`paired_contrast`: mean, 95 % t CI, exact
+    sign-flip p). Steps to the threshold count a seed that never reaches it as the run length.
+    """
+    cells = {"frozen_steps_to_threshold": "real/cubes", "frozen_auc": "real/cubes",
+             "frozen_final_success": "real/novel", **dict(cells or {})}
+    labels = list(grouped)
+    if not labels:
+        return []
+    reference = labels[0] if reference is None else reference
+    if reference not in grouped:
+        raise ValueError(f"contrast reference {reference!r} is not a variant of the study "
+                         f"({labels}).")
+    by_seed = {label: {s["seed"]: s for s in ss} for label, ss in grouped.items()}
+    out = []
+    for label in labels:
+        if label == reference:
+            continue
+        seeds = sorted(set(by_seed[reference]) & set(by_seed[label]), key=str)
+        row: dict[str, Any] = {"reference": reference, "variant": label, "seeds": seeds}
+        for metric in CONTRAST_METRICS:
+            cell = cells[metric]
+            a = [_contrast_value(by_seed[reference][k], metric, cell) for k in seeds]
+            b = [_contrast_value(by_seed[label][k], metric, cell) for k in seeds]
+            row[metric] = {"cell": cell, **paired_contrast(a, b)}
+        out.append(row)
+    return out

@@ -42,9 +42,14 @@ from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import OmegaConf
 
 from csar_torchrl.experiments.frozen_eval import steps_to_frozen_threshold
+from csar_torchrl.experiments.paired_stats import (
+    CONTRAST_METRICS,
+    paired_contrasts,
+    variant_named,
+)
 from csar_torchrl.experiments.plotting import plot_seed_curves
 from csar_torchrl.experiments.run_dir import (
     RESUME_OPERATIONAL,
@@ -56,7 +61,6 @@ from csar_torchrl.training.metrics import windowed_success
 
 __all__ = [
     "aggregate_runs",
-    "compose_csar_config",
     "format_study",
     "load_runs",
     "machine_info",
@@ -68,70 +72,6 @@ __all__ = [
 #: labels of the strategies in study tables
 STRATEGY_LABELS = {"sim_to_real": "sim-to-real (real alone)", "sim_and_real": "sim-and-real (CSAR)",
                    "shared_replay": "shared replay (1 agent)", "sim_only": "sim only"}
-
-
-def compose_csar_config(
-    config_dir: str | os.PathLike, *, preset: str = "default", overrides: Sequence[str] = (),
-    replace: Mapping[str, Any] | None = None,
-) -> DictConfig:
-    """The ``csar`` recipe's config (``config.yaml`` + ``preset/<preset>.yaml`` + overrides).
-
-    Plain OmegaConf merging (no Hydra defaults machinery), so other recipes and benchmarks can
-    build csar configs from inside their own ``@hydra.main``. Overrides are ``key=value``
-    strings; a leading ``+`` is accepted and ignored.
-
-    Args:
-        config_dir: the folder holding ``config.yaml`` and ``preset/``.
-        preset: the preset file's stem.
-        overrides: ``key=value`` strings, merged last.
-        replace: dotted keys whose values *replace* the composed config's before the overrides
-            (a mapping is not merged into the one there: ``{"real_agent": {}}`` empties it).
-            Benchmarks use it to pin a study's reference config when the recipe's default
-            moves on.
-
-    Examples:
-        >>> from pathlib import Path
-        >>> import csar_torchrl
-        >>> conf = Path(csar_torchrl.__file__).parents[1] / "recipes" / "config" / "csar"
-        >>> cfg = compose_csar_config(conf, overrides=["num_sim=1"],
-        ...                           replace={"real_agent": {}, "pretrain.env_sim": {}})
-        >>> cfg.num_sim, dict(cfg.real_agent), dict(cfg.pretrain.env_sim)
-        (1, {}, {})
-    """
-    config_dir = Path(config_dir)
-    base = OmegaConf.load(config_dir / "config.yaml")
-    for key in ("defaults", "hydra"):
-        base.pop(key, None)
-    preset_file = config_dir / "preset" / f"{preset}.yaml"
-    if not preset_file.is_file():
-        raise ValueError(
-            f"no preset {preset!r} in {config_dir / 'preset'}; choose one of "
-            f"{sorted(p.stem for p in (config_dir / 'preset').glob('*.yaml'))}."
-        )
-    cfg = OmegaConf.merge(base, _load_preset(config_dir / "preset", preset))
-    for key, value in (replace or {}).items():
-        section = key.rpartition(".")[0]
-        if section and OmegaConf.select(cfg, section) is None:
-            raise KeyError(f"replace: no section {section!r} in the csar config to hold "
-                           f"{key!r}.")
-        OmegaConf.update(cfg, key, value, merge=False)
-    dotlist = [o[1:] if o.startswith("+") else o for o in overrides]
-    return OmegaConf.merge(cfg, OmegaConf.from_dotlist(dotlist))
-
-
-def _load_preset(folder: Path, name: str, seen: tuple[str, ...] = ()) -> DictConfig:
-    """``folder/<name>.yaml`` after the presets its ``defaults`` list names (hydra's own
-    reading of a defaults list inside a group option: ``[other, _self_]``)."""
-    if name in seen:
-        raise ValueError(f"preset {name!r} includes itself through {' -> '.join(seen)}.")
-    conf = OmegaConf.load(folder / f"{name}.yaml") or OmegaConf.create({})
-    defaults = conf.pop("defaults", None) or []
-    merged = OmegaConf.create({})
-    for item in defaults:
-        if item == "_self_":
-            continue
-        merged = OmegaConf.merge(merged, _load_preset(folder, str(item), (*seen, name)))
-    return OmegaConf.merge(merged, conf)
 
 
 def machine_info() -> dict[str, Any]:
@@ -318,74 +258,6 @@ def aggregate_runs(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str,
     return out
 
 
-#: the per-seed quantities a contrast compares: name -> f(run summary with "frozen", cell)
-CONTRAST_METRICS = ("frozen_steps_to_threshold", "frozen_auc", "frozen_final_success")
-
-
-def _contrast_value(summary: Mapping[str, Any], metric: str, cell: str) -> float | None:
-    fz = summary.get("frozen") or {}
-    if metric == "frozen_steps_to_threshold":  # censored at the run length: never -> T
-        if cell not in fz.get("final_success", {}):
-            return None
-        hit = fz["steps_to_threshold"].get(cell)
-        return float(summary["steps"] if hit is None else hit)
-    if metric == "frozen_auc":
-        v = fz.get("auc", {}).get(cell)
-        return None if v is None else float(v)
-    v = fz.get("final_success", {}).get(cell)
-    return None if v is None else float(v)
-
-
-def _variant_named(name: str | None, variants: Mapping[str, Sequence[str]]) -> str | None:
-    """The variant label ``name`` means: a label, a swept ``key=value`` or a bare value."""
-    if name is None or name in variants:
-        return name
-    hits = [label for label, values in variants.items()
-            if name in values or name in [v.split("=", 1)[-1] for v in values]]
-    if len(hits) == 1:
-        return hits[0]
-    raise ValueError(f"contrast reference {name!r} names {len(hits)} variants of the study; "
-                     f"give one of {list(variants)} (or its key=value).")
-
-
-def paired_contrasts(grouped: Mapping[str, Sequence[Mapping[str, Any]]], *,
-                     reference: str | None = None,
-                     cells: Mapping[str, str] | None = None) -> list[dict[str, Any]]:
-    """Every variant against ``reference`` (default: the first), paired by seed.
-
-    For each metric of :data:`CONTRAST_METRICS` on its cell (``cells``: metric -> cell;
-    default ``real/cubes`` for steps and AUC, ``real/novel`` for final success), the paired
-    difference variant - reference over the seeds both have
-    (:func:`~csar_torchrl.experiments.paired_stats.paired_contrast`: mean, 95 % t CI, exact
-    sign-flip p). Steps to the threshold count a seed that never reaches it as the run length.
-    """
-    from csar_torchrl.experiments.paired_stats import paired_contrast
-
-    cells = {"frozen_steps_to_threshold": "real/cubes", "frozen_auc": "real/cubes",
-             "frozen_final_success": "real/novel", **dict(cells or {})}
-    labels = list(grouped)
-    if not labels:
-        return []
-    reference = labels[0] if reference is None else reference
-    if reference not in grouped:
-        raise ValueError(f"contrast reference {reference!r} is not a variant of the study "
-                         f"({labels}).")
-    by_seed = {label: {s["seed"]: s for s in ss} for label, ss in grouped.items()}
-    out = []
-    for label in labels:
-        if label == reference:
-            continue
-        seeds = sorted(set(by_seed[reference]) & set(by_seed[label]), key=str)
-        row: dict[str, Any] = {"reference": reference, "variant": label, "seeds": seeds}
-        for metric in CONTRAST_METRICS:
-            cell = cells[metric]
-            a = [_contrast_value(by_seed[reference][k], metric, cell) for k in seeds]
-            b = [_contrast_value(by_seed[label][k], metric, cell) for k in seeds]
-            row[metric] = {"cell": cell, **paired_contrast(a, b)}
-        out.append(row)
-    return out
-
-
 def study_report(
     dirs: Sequence[str | os.PathLike],
     *,
@@ -409,7 +281,8 @@ def study_report(
             ``multirun.yaml``, else the config keys whose values differ between the runs;
             ``seed`` and the operational keys are never variant keys).
         reference: the variant every other is contrasted with, paired by seed
-            (:func:`paired_contrasts`; default: the first variant).
+            (:func:`~csar_torchrl.experiments.paired_stats.paired_contrasts`;
+            default: the first variant).
 
     Returns:
         The results dict written to ``<name>.json``.
@@ -459,7 +332,7 @@ def study_report(
         "num_runs": len(runs),
         "config": common,  # the config keys every run shares
         "aggregate": aggregate_runs(grouped),
-        "contrasts": paired_contrasts(grouped, reference=_variant_named(reference, variants)),
+        "contrasts": paired_contrasts(grouped, reference=variant_named(reference, variants)),
         "runs": {label: [{k: v for k, v in s.items() if k != "history"} | {
             "real_success": s["history"][s["main"]]} for s in ss] for label, ss in grouped.items()},
         "errors": errors,
@@ -577,9 +450,10 @@ def _table(head: Sequence[str], rows: Sequence[Sequence[str]], *, markdown: bool
 
 
 def format_contrasts(contrasts: Sequence[Mapping[str, Any]], *, markdown: bool = False) -> str:
-    """The paired contrasts of :func:`paired_contrasts` as a table: per variant and metric the
-    mean difference (variant - reference), its 95 % t CI, the exact sign-flip p, the seeds and
-    the signs of the per-seed differences; empty without contrasts."""
+    """The paired contrasts of
+    :func:`~csar_torchrl.experiments.paired_stats.paired_contrasts` as a table: per variant and
+    metric the mean difference (variant - reference), its 95 % t CI, the exact sign-flip p, the
+    seeds and the signs of the per-seed differences; empty without contrasts."""
     if not contrasts:
         return ""
     head = ["variant - reference", "metric (cell)", "n", "mean difference", "95 % CI",

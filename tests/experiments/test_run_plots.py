@@ -11,7 +11,7 @@ import numpy as np
 from csar_torchrl.experiments import plotting, train
 from csar_torchrl.experiments.frozen_eval import FrozenEvalHook, eval_table_figure
 from csar_torchrl.experiments.plotting import LEGEND_FONTSIZE, run_figure
-from csar_torchrl.experiments.studies import compose_csar_config
+from csar_torchrl.experiments.recipe_config import compose_recipe_config
 
 REPO = Path(__file__).resolve().parents[2]
 FAKE_SIM, FAKE_REAL = "tests.fake_backend.fake_sim_env", "tests.fake_backend.fake_real_env"
@@ -69,7 +69,7 @@ def test_eval_table_bars_at_zero_show_and_the_legend_is_readable():
 
 def test_train_logs_precision_once_and_plots_loss_epsilon_and_frozen(tmp_path, caplog,
                                                                      monkeypatch):
-    cfg = compose_csar_config(REPO / "recipes/config/csar", preset="smoke", overrides=[
+    cfg = compose_recipe_config(REPO / "recipes/config/csar", ["preset=smoke",
         f"env.sim._target_={FAKE_SIM}", "+env.sim.cube_px=10", f"env.real._target_={FAKE_REAL}",
         "+env.real.cube_px=10", "pretrain.level=null", "total_steps=6", "checkpoint.every=3",
         "num_sim=2", "logger.backend=none", "agent.precision=auto", f"runs_root={tmp_path}"])

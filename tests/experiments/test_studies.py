@@ -18,7 +18,6 @@ from csar_torchrl.experiments import RunCheckpointer
 from csar_torchrl.experiments.config_validation import validate_recipe_config
 from csar_torchrl.experiments.studies import (
     aggregate_runs,
-    compose_csar_config,
     format_study,
     study_report,
     swept_keys,
@@ -41,49 +40,6 @@ def test_aggregate_counts_censored_seeds():
     assert agg["steps_to_threshold_reached"]["mean"] == 2
     assert agg["steps_to_threshold_censored"]["mean"] == 2  # the censored seed counts its 2 steps
     assert agg["final_success"]["mean"] == 0.5
-
-
-def test_compose_csar_config_presets_and_overrides():
-    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=["num_sim=5", "+foo=1"])
-    assert cfg.num_sim == 5 and cfg.foo == 1 and cfg.net.heightmap_size == 32
-    assert cfg.env.sim.heightmap_resolution == pytest.approx(0.448 / 32)
-    assert "hydra" not in cfg and "defaults" not in cfg
-    with pytest.raises(ValueError, match="no preset"):
-        compose_csar_config(CSAR_CONFIG, preset="nope")
-
-
-def test_compose_csar_config_replace_empties_a_section_before_the_overrides():
-    cfg = compose_csar_config(CSAR_CONFIG, replace={"real_agent": {}, "agent.eps_end": 0.3},
-                              overrides=["+real_agent.lr=0.01"])
-    assert dict(cfg.real_agent) == {"lr": 0.01}  # the default's entries are gone, not merged
-    assert cfg.agent.eps_end == 0.3
-    merged = compose_csar_config(CSAR_CONFIG, overrides=["+real_agent.lr=0.01"])
-    assert merged.real_agent.lr == 0.01 and "explore_local_fraction" in merged.real_agent
-    with pytest.raises(KeyError, match="no section 'nope'"):
-        compose_csar_config(CSAR_CONFIG, replace={"nope.x": 1})
-
-
-def test_frozen_eval_bench_reference_pins_the_studies_config():
-    """Every committed frozen-eval part was trained on the reference config plus its own
-    overrides; the recipe's default is the reference plus ``local_0.5_sims_hard``'s."""
-    import sys
-
-    sys.path.insert(0, str(REPO / "benchmarks"))
-    try:
-        import bench_frozen_eval as bench
-    finally:
-        sys.path.remove(str(REPO / "benchmarks"))
-    ref = bench._cfg([])
-    assert ref.agent.explore_local_fraction == 0.0 and not ref.real_agent
-    assert ref.env.sim.object_set == "mixed" and not ref.pretrain.env_sim
-    part = json.loads((REPO / "benchmarks" / "results" / "frozen_eval_parts"
-                       / f"train-seed0-{bench.RECIPE_DEFAULT}.json").read_text())
-    assert part["variant"] == bench.RECIPE_DEFAULT
-    as_measured = OmegaConf.to_container(bench._cfg(part["overrides"]))
-    assert as_measured == OmegaConf.to_container(bench._cfg([], "recipe"))
-    assert as_measured == OmegaConf.to_container(compose_csar_config(CSAR_CONFIG))
-    with pytest.raises(ValueError, match="--base"):
-        bench._cfg([], "newest")
 
 
 def _run_folder(path, *, seed, num_sim, hist, frozen=None, finished=True):
@@ -193,7 +149,8 @@ def test_checkpointer_atomic_latest_and_pruning(tmp_path):
 
 
 def test_paired_contrasts_pair_variants_by_seed_and_censor_never_reached():
-    from csar_torchrl.experiments.studies import format_contrasts, paired_contrasts
+    from csar_torchrl.experiments.paired_stats import paired_contrasts
+    from csar_torchrl.experiments.studies import format_contrasts
 
     def run(seed, hit, auc, novel):
         return {"seed": seed, "steps": 270, "frozen": {
@@ -219,27 +176,12 @@ def test_paired_contrasts_pair_variants_by_seed_and_censor_never_reached():
 
 
 def test_a_contrast_reference_may_be_a_label_a_key_value_or_a_value():
-    from csar_torchrl.experiments.studies import _variant_named
+    from csar_torchrl.experiments.paired_stats import variant_named
 
     variants = {"sim-to-real (real alone)": ["strategy=sim_to_real"],
                 "sim-and-real (CSAR)": ["strategy=sim_and_real"]}
     for name in ("sim-to-real (real alone)", "strategy=sim_to_real", "sim_to_real"):
-        assert _variant_named(name, variants) == "sim-to-real (real alone)"
-    assert _variant_named(None, variants) is None
+        assert variant_named(name, variants) == "sim-to-real (real alone)"
+    assert variant_named(None, variants) is None
     with pytest.raises(ValueError, match="names 0 variants"):
-        _variant_named("shared_replay", variants)
-
-
-def test_a_preset_may_include_another_as_hydra_does():
-    from hydra import compose, initialize_config_dir
-
-    from csar_torchrl.experiments.studies import compose_csar_config
-
-    conf = Path(__file__).resolve().parents[2] / "recipes" / "config" / "csar"
-    ours = compose_csar_config(conf, preset="paper")
-    with initialize_config_dir(str(conf), version_base=None):
-        hydras = compose("config", overrides=["preset=paper"])
-    for key in ("env.sim.object_set", "env.real.porous_fraction", "pretrain.level_measure",
-                "frozen_eval.every", "net.variant", "agent.lr"):
-        assert OmegaConf.select(ours, key) == OmegaConf.select(hydras, key), key
-    assert ours.net.variant == "paper" and ours.pretrain.level_measure == "frozen"
+        variant_named("shared_replay", variants)

@@ -22,7 +22,7 @@ from csar_torchrl.experiments.frozen_eval import (
     load_policy,
     policy_path,
 )
-from csar_torchrl.experiments.studies import compose_csar_config
+from csar_torchrl.experiments.recipe_config import compose_recipe_config
 from csar_torchrl.modules import DepthHeuristicPolicy, SealFilter, SuctionNet
 from csar_torchrl.training import PixelDQNAgent, derive_seed, load_checkpoint, save_checkpoint
 from csar_torchrl.training.evaluate import (
@@ -150,7 +150,7 @@ def test_oracle_and_heuristic_on_the_same_sim_scenes():
 
 def _fake_run(tmp_path: Path) -> tuple[Path, PixelDQNAgent]:
     """A finished sim_to_real run folder: config.yaml + final.pt, as train() writes them."""
-    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=["strategy=sim_to_real"])
+    cfg = compose_recipe_config(CSAR_CONFIG, ["preset=smoke", "strategy=sim_to_real"])
     run = tmp_path / "run"
     run.mkdir()
     (run / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
@@ -199,7 +199,7 @@ def test_load_policy_deploys_the_greedy_agent_and_the_cells_smoke(tmp_path):
 
 
 def _standin_cfg(tmp_path):
-    return compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=[
+    return compose_recipe_config(CSAR_CONFIG, ["preset=smoke",
         f"env.sim._target_={FAKE_SIM}", "+env.sim.cube_px=10", f"env.real._target_={FAKE_REAL}",
         "+env.real.cube_px=10", "pretrain.level=null", "total_steps=6", "checkpoint.every=3",
         "num_sim=1", "logger.backend=none", f"runs_root={tmp_path}"])
@@ -312,9 +312,8 @@ def test_eval_env_of_a_cell_under_a_struct_config():
     """Hydra hands recipes struct configs: adding env.<kind>.object_set must still work."""
     from csar_torchrl.experiments.frozen_eval import make_eval_env
 
-    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke")
-    del cfg.env.sim["object_set"]  # an env section without the key (as env.real has)
-    OmegaConf.set_struct(cfg, True)
+    cfg = compose_recipe_config(CSAR_CONFIG, ["preset=smoke", "~env.sim.object_set"])
+    assert OmegaConf.is_struct(cfg) and "object_set" not in cfg.env.sim  # as env.real has none
     env = make_eval_env(cfg, "sim", "novel")
     try:
         assert env.backend.object_set == "novel"
@@ -326,9 +325,8 @@ def test_eval_env_of_a_cell_under_a_struct_config():
 def test_sim_eval_cells_keep_the_sims_own_sizes_under_footprint_randomization():
     from csar_torchrl.experiments.frozen_eval import make_eval_env
 
-    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke",
-                              overrides=["+env.sim.footprint_scale=[1.0,1.5]",
-                                         "env.sim.object_size=0.065"])
+    cfg = compose_recipe_config(CSAR_CONFIG, ["preset=smoke", "+env.sim.footprint_scale=[1.0,1.5]",
+                                              "env.sim.object_size=0.065"])
     env = make_eval_env(cfg, "sim", "novel")
     try:  # the held-out scenes (and the baselines') do not follow a training randomization
         assert env.backend.footprint_scale == (1.0, 1.0)
@@ -341,7 +339,7 @@ def test_sim_eval_cells_keep_the_sims_own_sizes_under_footprint_randomization():
 def test_sim_eval_cells_drop_the_sims_privileged_reward_map():
     from csar_torchrl.experiments.frozen_eval import make_eval_env
 
-    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=["+env.sim.reward_map=true"])
+    cfg = compose_recipe_config(CSAR_CONFIG, ["preset=smoke", "+env.sim.reward_map=true"])
     env = make_eval_env(cfg, "sim", "cubes")
     try:  # evaluation needs no ground-truth labels (and does not pay their ray casts)
         assert not env.use_reward_map and "reward_map" not in env.reset().keys()
@@ -351,7 +349,7 @@ def test_sim_eval_cells_drop_the_sims_privileged_reward_map():
 
 
 def test_load_policy_deploys_the_averaged_network_where_the_run_kept_one(tmp_path):
-    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=["strategy=sim_to_real"])
+    cfg = compose_recipe_config(CSAR_CONFIG, ["preset=smoke", "strategy=sim_to_real"])
     run = tmp_path / "run"
     run.mkdir()
     (run / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
@@ -406,7 +404,7 @@ def test_load_policy_deploys_the_averaged_network_where_the_run_kept_one(tmp_pat
 def test_pretrain_env_sim_overrides_the_pretraining_scenes_alone(tmp_path):
     from csar_torchrl.experiments.experiment import _pretrain_parts, _pretraining_config
 
-    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke")
+    cfg = compose_recipe_config(CSAR_CONFIG, ["preset=smoke"])
     OmegaConf.set_struct(cfg, True)  # as hydra hands it over
     cfg.pretrain.net = {}
     assert cfg.pretrain.env_sim.object_set == cfg.env.sim.object_set  # smoke: a no-op override
@@ -426,8 +424,8 @@ def test_pretrain_env_sim_overrides_the_pretraining_scenes_alone(tmp_path):
 def test_a_null_pretrain_override_pretrains_on_the_cache_of_a_config_without_the_key():
     from csar_torchrl.experiments.experiment import _pretrain_parts, _pretraining_config
 
-    base = compose_csar_config(CSAR_CONFIG, preset="smoke")
-    twin = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=[
+    base = compose_recipe_config(CSAR_CONFIG, ["preset=smoke"])
+    twin = compose_recipe_config(CSAR_CONFIG, ["preset=smoke",
         "+env.sim.seal.rim_radius=0.013", "+env.sim.footprint_scale=1.5",
         "+pretrain.env_sim.seal=null", "+pretrain.env_sim.footprint_scale=null"])
     OmegaConf.set_struct(twin, True)  # as hydra hands it over
@@ -435,8 +433,8 @@ def test_a_null_pretrain_override_pretrains_on_the_cache_of_a_config_without_the
     assert "seal" not in pre.env.sim and "footprint_scale" not in pre.env.sim
     assert twin.env.sim.seal.rim_radius == 0.013  # CSAR's sim agents keep their cup
     assert _pretrain_parts(pre) == _pretrain_parts(base)  # the start without the keys, reused
-    assert _pretrain_parts(_pretraining_config(compose_csar_config(
-        CSAR_CONFIG, preset="smoke", overrides=["+env.sim.seal.rim_radius=0.013"]))
+    assert _pretrain_parts(_pretraining_config(compose_recipe_config(
+        CSAR_CONFIG, ["preset=smoke", "+env.sim.seal.rim_radius=0.013"]))
     ) != _pretrain_parts(base)  # without the null, the cup is part of the pre-training
 
 
@@ -463,9 +461,9 @@ def test_cell_rim_radius_reads_each_simulated_cells_cup_and_refuses_other_envs()
 def test_pretrain_window_sets_the_level_window_of_the_pretraining_alone():
     from csar_torchrl.experiments.experiment import _pretrain_parts, _pretraining_config
 
-    base = compose_csar_config(CSAR_CONFIG, preset="smoke")
+    base = compose_recipe_config(CSAR_CONFIG, ["preset=smoke"])
     assert base.pretrain.window is None and _pretraining_config(base) is base  # the old caches
-    wide = compose_csar_config(CSAR_CONFIG, preset="smoke", overrides=["pretrain.window=50"])
+    wide = compose_recipe_config(CSAR_CONFIG, ["preset=smoke", "pretrain.window=50"])
     pre = _pretraining_config(wide)
     assert pre.metrics.window == 50 and wide.metrics.window == base.metrics.window
     assert _pretrain_parts(pre)["window"] == 50 and _pretrain_parts(pre) != _pretrain_parts(base)
@@ -477,9 +475,8 @@ def test_porous_cells_defeat_the_depth_heuristic_not_the_oracle():
     the run's porous fraction: it is what the cell is, not a training aid."""
     from csar_torchrl.experiments.frozen_eval import make_eval_env
 
-    cfg = compose_csar_config(CSAR_CONFIG, preset="smoke",
-                              overrides=["+env.sim.porous_fraction=0.5",
-                                         "env.sim.num_objects=6"])
+    cfg = compose_recipe_config(CSAR_CONFIG, ["preset=smoke", "+env.sim.porous_fraction=0.5",
+                                              "env.sim.num_objects=6"])
     env = make_eval_env(cfg, "sim", "cubes")
     try:
         assert env.backend.porous_fraction == 0.5

@@ -22,7 +22,8 @@ baselines: [random, heuristic, oracle]
 num_scenes: 20            # held-out scenes per cell ...
 picks_per_scene: 5        # ... x picks = 100 picks per cell
 seed_stream: 0            # held-out stream (seeds 2**31 + stream * 10**6 + k)
-csar_preset: default      # cells of the csar config when run_dir is null
+csar_preset: default      # cells of the csar config when run_dir is null ...
+csar_overrides: []        # ... with these csar overrides, e.g. ["env.real.reality_gap=2"]
 num_threads: 1
 out_dir: null             # null: <run_dir>/eval, or runs/evaluate_policy
 
