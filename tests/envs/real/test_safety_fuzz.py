@@ -1,4 +1,5 @@
-"""The independent safety fuzz (benchmarks/fuzz_safety.py) at 3,000 commands: no unsafe command
+"""The independent safety fuzz (tests/envs/real/safety_fuzz.py; its 50,000-command runner is
+benchmarks/fuzz_safety.py) at 3,000 commands: no unsafe command
 reaches the fake arm or gripper (a tool tilted part-way along a joint path, a value that lies
 or raises included); the oracle itself is checked against textbook geometry and
 OpenCV, shown to catch a layer that lets everything through, and kept free of safety.py's
@@ -8,27 +9,22 @@ kinematic_arm; se3 only for load_safety's alias of an old revision's import)."""
 from __future__ import annotations
 
 import ast
-import importlib.util
 import math
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from csar_torchrl.envs.real.interfaces import ArmDriver, GripperDriver
+from csar_torchrl.envs.real import ArmDriver, GripperDriver
+from tests.envs.real import safety_fuzz
 
-FUZZ_PATH = Path(__file__).resolve().parents[3] / "benchmarks" / "fuzz_safety.py"
+FUZZ_PATH = Path(safety_fuzz.__file__)
 
 
 @pytest.fixture(scope="module")
 def fuzz():
-    spec = importlib.util.spec_from_file_location("fuzz_safety_under_test", FUZZ_PATH)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return safety_fuzz
 
 
 def test_no_unsafe_command_reaches_the_arm_in_3000_fuzzed_commands(fuzz):
@@ -152,9 +148,8 @@ def test_the_oracle_shares_no_code_with_the_safety_layer():
             for a in node.names:
                 imported.setdefault(a.name, set()).add(a.asname or a.name.split(".")[0])
     project = {m: names for m, names in imported.items() if m.startswith("csar_torchrl")}
-    assert set(project) <= {"csar_torchrl.atomic_io", "csar_torchrl.envs.real.interfaces",
-                            "csar_torchrl.envs.real.safety", "csar_torchrl.envs.real.se3",
-                            "csar_torchrl.experiments.studies"}
+    assert set(project) <= {"csar_torchrl.envs.real", "csar_torchrl.envs.real.safety",
+                            "csar_torchrl.envs.real.se3"}
     # se3 (the layer's SE(3) maths) only for load_safety's alias of its pre-split name
     se3_users = {fn.name for fn in ast.walk(tree) if isinstance(fn, ast.FunctionDef)
                  and any(isinstance(n, ast.Import) and n.names[0].name.endswith(".se3")
@@ -162,7 +157,7 @@ def test_the_oracle_shares_no_code_with_the_safety_layer():
     top_level_se3 = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))
                      and "se3" in ast.dump(n)]
     assert not top_level_se3 and se3_users <= {"load_safety"}, se3_users
-    assert project.get("csar_torchrl.envs.real.interfaces", set()) <= {
+    assert project.get("csar_torchrl.envs.real", set()) <= {
         "ArmDriver", "ArmStatus", "GripperDriver"}
     # the oracle's functions use no name from the project (the layer under test is a module
     # object the fuzz loop drives, never called by the oracle)
