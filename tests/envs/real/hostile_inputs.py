@@ -1,5 +1,5 @@
 """Inputs that lie or raise, shared by the safety tests and the safety fuzz
-(``benchmarks/fuzz_safety.py``): a layer must read each value once and send what it checked."""
+(``tests/envs/real/safety_fuzz.py``): a layer must read each value once and send what it checked."""
 
 from __future__ import annotations
 
