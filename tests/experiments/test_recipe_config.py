@@ -17,6 +17,13 @@ from csar_torchrl.experiments.recipe_config import compose_recipe_config
 
 REPO = Path(__file__).resolve().parents[2]
 CSAR_CONFIG = REPO / "recipes" / "config" / "csar"
+PARTS = REPO / "benchmarks" / "results" / "frozen_eval_parts"
+
+
+def _as_hydra(overrides):
+    """A committed part's ``--override [+]K=V`` as the hydra override ``++K=V`` (add or
+    replace), as docs/results.md ("How they were measured") writes them."""
+    return ["++" + o.lstrip("+") for o in overrides]
 
 
 def _recipe_job_config(monkeypatch, capsys, overrides):
@@ -81,12 +88,27 @@ def test_the_reference_preset_is_the_studies_reference_config():
                                                 "env.sim.object_set=cubes"])
     assert moved.real_agent.explore_local_fraction == 1.0
     assert moved.pretrain.env_sim.object_set == "cubes"
-    part = json.loads((REPO / "benchmarks" / "results" / "frozen_eval_parts"
-                       / "train-seed0-local_0.5_sims_hard.json").read_text())
-    as_measured = compose_recipe_config(CSAR_CONFIG, ["preset=reference", *(
-        "+" + o if o.startswith("+") else o for o in part["overrides"])])
+    part = json.loads((PARTS / "train-seed0-local_0.5_sims_hard.json").read_text())
+    as_measured = compose_recipe_config(CSAR_CONFIG, ["preset=reference", *_as_hydra(
+        part["overrides"])])
     default = compose_recipe_config(CSAR_CONFIG, [])
     plain = [OmegaConf.to_container(c, resolve=True) for c in (as_measured, default)]
     for c in plain:
         c.pop("frozen_eval")  # the studies' frozen evaluation (every 135 steps, real cubes)
     assert plain[0] == plain[1]
+
+
+def test_every_committed_parts_overrides_compose_on_its_base():
+    seen = set()
+    for path in sorted(PARTS.glob("*.json")):
+        part = json.loads(path.read_text())
+        key = (part.get("base", "reference"), tuple(part.get("overrides", ())))
+        if key in seen:
+            continue
+        seen.add(key)
+        base = [] if key[0] == "recipe" else ["preset=reference"]
+        cfg = compose_recipe_config(CSAR_CONFIG, [*base, *_as_hydra(key[1])])
+        for o in key[1]:  # each override landed
+            k, v = o.lstrip("+").split("=", 1)
+            assert OmegaConf.select(cfg, k) is not None or v == "null", (path.name, o)
+    assert len(seen) > 40

@@ -7,6 +7,7 @@
 # local_0.5_sims_hard's overrides (docs/results.md, "The default since 2026-12-17"):
 #   python recipes/csar.py preset=reference seed=0                            # a run of it
 #   python recipes/csar.py preset=reference seed=0 num_sim=1 run_dir=runs/bench_frozen_eval/seed0-num_sim_1
+# A committed part's `--override [+]K=V` (benchmarks/results/frozen_eval_parts/) is `++K=V` here.
 # The real agent has no exploration of its own and the pre-training no scenes of its own: they
 # follow agent.explore_local_fraction and env.sim.object_set (what an override of those
 # changes); `++real_agent.explore_local_fraction=0.0` / `++pretrain.env_sim.object_set=mixed`
