@@ -30,7 +30,7 @@ from torchrl.data import Categorical
 
 from csar_torchrl.experiments.studies import machine_info
 from csar_torchrl.modules import SuctionNet
-from csar_torchrl.training import PixelDQNAgent
+from csar_torchrl.training import AgentConfig, PixelDQNAgent
 
 OUT = Path(__file__).resolve().parent / "results" / "bench_agent_speed.json"
 
@@ -50,8 +50,8 @@ def timed(fn, reps: int) -> dict:
 
 def bench(name: str, net: SuctionNet, size: int, batch_size: int, reps: int, device,
           precision: str = "fp32") -> dict:
-    agent = PixelDQNAgent(net, action_spec=Categorical(size * size), batch_size=batch_size,
-                          replay_capacity=64, device=device, precision=precision)
+    agent = PixelDQNAgent(net, action_spec=Categorical(size * size), config=AgentConfig(
+        batch_size=batch_size, replay_capacity=64, device=device, precision=precision))
     for _ in range(4):
         agent.add(transition(size))
     obs = transition(size).exclude("next", "action")

@@ -42,7 +42,7 @@ from torchrl.data import Categorical
 from csar_torchrl.consensus import ConsensusMixer
 from csar_torchrl.experiments.studies import machine_info
 from csar_torchrl.modules import SuctionNet, bf16_support
-from csar_torchrl.training import PixelDQNAgent
+from csar_torchrl.training import AgentConfig, PixelDQNAgent
 from csar_torchrl.training.strategies import make_topology
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -58,9 +58,10 @@ def make_agents(size_name: str, precision: str, n: int, device: str, replayed: i
     net_kw, size = SIZES[size_name]
     torch.manual_seed(0)
     agents = [PixelDQNAgent(SuctionNet(**net_kw, heightmap_size=size),
-                            action_spec=Categorical(size * size), batch_size=replayed,
-                            replay_capacity=256, prioritized=prioritized, precision=precision,
-                            device=device) for _ in range(n)]
+                            action_spec=Categorical(size * size), config=AgentConfig(
+                                batch_size=replayed, replay_capacity=256,
+                                prioritized=prioritized, precision=precision, device=device))
+              for _ in range(n)]
     for a in agents:
         for _ in range(replayed + 1):
             a.add(transition(size))

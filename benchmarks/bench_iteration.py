@@ -43,7 +43,7 @@ from csar_torchrl.consensus import ConsensusMixer
 from csar_torchrl.envs import SimUR5Env
 from csar_torchrl.experiments.studies import machine_info
 from csar_torchrl.modules import InferenceCopy, SuctionNet, bf16_support
-from csar_torchrl.training import CSARLoop, PixelDQNAgent
+from csar_torchrl.training import AgentConfig, CSARLoop, PixelDQNAgent
 from csar_torchrl.training.strategies import make_topology
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -90,9 +90,9 @@ def make_loop(size_name: str, precision: str) -> tuple[CSARLoop, Breakdown]:
     envs = [make_env(size, i) for i in range(M)]
     torch.manual_seed(0)  # the same initial weights for both precisions
     agents = [PixelDQNAgent(SuctionNet(**net_kw, heightmap_size=size),
-                            action_spec=envs[0].action_spec, batch_size=batch,
-                            replay_capacity=300, lr=1e-3, reward_scale=5e-4,
-                            precision=precision) for _ in range(M)]
+                            action_spec=envs[0].action_spec, config=AgentConfig(
+                                batch_size=batch, replay_capacity=300, lr=1e-3,
+                                reward_scale=5e-4, precision=precision)) for _ in range(M)]
     mixer = ConsensusMixer([a.net for a in agents], make_topology("star", M))
     loop = CSARLoop(agents, envs=envs, names=["sim0", "sim1", "sim2", "real"], mixer=mixer,
                     order="cta")
@@ -139,8 +139,8 @@ def make_agent(size_name: str, precision: str) -> PixelDQNAgent:
     net_kw, size, _ = SIZES[size_name]
     torch.manual_seed(0)
     agent = PixelDQNAgent(SuctionNet(**net_kw, heightmap_size=size),
-                          action_spec=Categorical(size * size), batch_size=4,
-                          replay_capacity=64, precision=precision)
+                          action_spec=Categorical(size * size),
+                          config=AgentConfig(batch_size=4, replay_capacity=64, precision=precision))
     for _ in range(4):
         agent.add(transition(size))
     return agent

@@ -30,7 +30,7 @@ from torchrl.envs.utils import step_mdp
 from csar_torchrl.envs import SimUR5Env
 from csar_torchrl.experiments.studies import machine_info
 from csar_torchrl.modules import SuctionNet
-from csar_torchrl.training import PixelDQNAgent
+from csar_torchrl.training import AgentConfig, PixelDQNAgent
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "recipes" / "config" / "pretrain_sim" / "config.yaml"
@@ -71,7 +71,7 @@ def train(cfg, seed: int, steps: int) -> list[bool]:
     seed_all(seed)
     env = SimUR5Env(**cfg.env, seed=seed)
     net = SuctionNet(**cfg.net, heightmap_size=cfg.env.heightmap_size)
-    agent = PixelDQNAgent(net, action_spec=env.action_spec, **cfg.agent)
+    agent = PixelDQNAgent(net, action_spec=env.action_spec, config=AgentConfig(**cfg.agent))
     td, successes = env.reset(), []
     for _ in range(steps):
         td = env.step(agent.act(td))

@@ -53,7 +53,7 @@ def train_config(cfg: DictConfig) -> DictConfig:
         "metrics": {"window": plain["train"]["success_window"],
                     "threshold": plain["train"]["success_target"]},
         "checkpoint": {"every": plain["train"]["checkpoint_every"], "keep": 2,
-                       "reset_envs": "rebuild", "clean_on_finish": False},
+                       "env_resync": "rebuild", "clean_on_finish": False},
         "logger": {"backend": plain["logger"]["backend"], "exp_name": "pretrain_sim"},
     })
 

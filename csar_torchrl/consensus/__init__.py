@@ -14,7 +14,7 @@ from .distributed import DistributedConsensusMixer
 from .finite import NonFiniteAgentError
 from .functional import consensus_step, mixing_matrix_power
 from .graph import WEIGHT_RULES
-from .hooks import ConsensusHook
+from .hooks import CONSENSUS_ORDERS, ConsensusHook
 from .mixer import ConsensusMixer
 from .process_group import (
     DEFAULT_TIMEOUT_S,
@@ -27,6 +27,7 @@ from .topology import Topology
 from .topology_schedule import TopologySchedule
 
 __all__ = [
+    "CONSENSUS_ORDERS",
     "DEFAULT_MAX_MESSAGE_BYTES",
     "DEFAULT_TIMEOUT_S",
     "ConsensusHook",

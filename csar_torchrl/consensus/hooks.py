@@ -28,7 +28,11 @@ import torch
 from .mixer import ConsensusMixer
 from .schedule import MixSchedule
 
-__all__ = ["ConsensusHook"]
+__all__ = ["CONSENSUS_ORDERS", "ConsensusHook"]
+
+#: when a mix happens in an iteration: ``"cta"`` before the optimizer step (the paper),
+#: ``"atc"`` after it (the one list of the orders: the hook, the CSAR loop and the config schema)
+CONSENSUS_ORDERS = ("cta", "atc")
 
 
 class ConsensusHook:
@@ -57,7 +61,10 @@ class ConsensusHook:
 
     Args:
         mixer (ConsensusMixer): the mixer over the agents' parameters (or anything with a
-            ``mix()`` method, e.g. a ``DistributedConsensusMixer``).
+            ``mix()`` method and a ``num_mixes`` count, e.g. a ``DistributedConsensusMixer``).
+            The mixer owns the mix count (:attr:`num_mixes` reads it; topology schedules step
+            with it), the hook the iteration count of its schedule; :meth:`state_dict` holds
+            both, so one restore puts the schedule and the topology back in phase.
 
     Keyword Args:
         order (str): ``"cta"`` (default, the paper) or ``"atc"``.
@@ -93,26 +100,32 @@ class ConsensusHook:
         every: int = 1,
         stale_gradients: Literal["raise", "warn", "ignore"] = "raise",
     ) -> None:
-        if order not in ("cta", "atc"):
-            raise ValueError(
-                f"order must be 'cta' (mix before the optimizer step, the paper) or 'atc' (mix "
-                f"after it), got {order!r}."
-            )
+        self.check_order(order)
         if stale_gradients not in ("raise", "warn", "ignore"):
             raise ValueError(f"stale_gradients must be 'raise', 'warn' or 'ignore', got "
                              f"{stale_gradients!r}.")
         self.schedule = MixSchedule(every)
-        if not callable(getattr(mixer, "mix", None)):
-            raise ValueError("mixer needs a mix() method. Fix: pass a ConsensusMixer.")
+        if not callable(getattr(mixer, "mix", None)) or not hasattr(mixer, "num_mixes"):
+            raise ValueError("mixer needs a mix() method and a num_mixes count. Fix: pass a "
+                             "ConsensusMixer (or a DistributedConsensusMixer).")
         self.mixer = mixer
         self.order = order
         self.every = every
         self.stale_gradients = stale_gradients
+        #: iterations ticked so far (0-based index of the next one): the schedule's phase
         self.num_iterations = 0
-        self.num_mixes = 0
         self._handles: list = []
         self._round: set[int] = set()
         self._num_opts = 0
+
+    @staticmethod
+    def check_order(order: str) -> None:
+        """Raises ``ValueError`` unless ``order`` is one of :data:`CONSENSUS_ORDERS`."""
+        if order not in CONSENSUS_ORDERS:
+            raise ValueError(
+                f"order must be 'cta' (mix before the optimizer step, the paper) or 'atc' (mix "
+                f"after it), got {order!r}."
+            )
 
     # ------------------------------------------------------------------ by hand
     def before_step(self) -> None:
@@ -140,6 +153,11 @@ class ConsensusHook:
         self._tick()
 
     @property
+    def num_mixes(self) -> int:
+        """Mixes done so far: the mixer's count (one owner, restored with the mixer)."""
+        return int(self.mixer.num_mixes)
+
+    @property
     def will_mix(self) -> bool:
         """Whether the current iteration (:attr:`num_iterations`, 0-based) mixes."""
         return self.schedule.mixes_at(self.num_iterations)
@@ -149,7 +167,6 @@ class ConsensusHook:
             if self.order == "cta":
                 self._check_gradients()
             self.mixer.mix()
-            self.num_mixes += 1
         self.num_iterations += 1
 
     def _check_gradients(self) -> None:
@@ -244,16 +261,16 @@ class ConsensusHook:
         trainer.register_module(name, self)
 
     def state_dict(self) -> dict:
-        """Counters (iterations, mixes) and the mixer's counter."""
-        sd = {"num_iterations": self.num_iterations, "num_mixes": self.num_mixes}
+        """The schedule's iteration count and the mixer's state (its mix count)."""
+        sd: dict = {"num_iterations": self.num_iterations}
         if hasattr(self.mixer, "state_dict"):
             sd["mixer"] = self.mixer.state_dict()
         return sd
 
     def load_state_dict(self, state_dict: dict) -> None:
-        """Restore the counters (``every`` and topology schedules resume in phase)."""
+        """Restore the iteration count and the mixer (``every`` and topology schedules resume
+        in phase)."""
         self.num_iterations = int(state_dict["num_iterations"])
-        self.num_mixes = int(state_dict["num_mixes"])
         if "mixer" in state_dict and hasattr(self.mixer, "load_state_dict"):
             self.mixer.load_state_dict(state_dict["mixer"])
 

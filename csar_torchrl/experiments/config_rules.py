@@ -3,7 +3,8 @@
 A schema maps dotted keys to rules (:class:`Int`, :class:`Float`, :class:`Bool`, :class:`Str`,
 :class:`Choice`, :class:`ListOf`) or to :class:`Kwargs` for a section of keyword arguments (its
 keys must be parameters of the class it builds); :func:`validate_config` reports every unknown
-key and bad value at once. The recipes' schemas are in
+key and bad value at once. :func:`rules_of` reads these rules from a schema dataclass (its
+fields' types and ``metadata``, :mod:`csar_torchrl.schema`). The recipes' schemas are in
 :mod:`csar_torchrl.experiments.config_validation`.
 
 Examples:
@@ -20,16 +21,19 @@ Examples:
 from __future__ import annotations
 
 import abc
+import dataclasses
 import difflib
 import inspect
 import math
+import types
+import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 __all__ = ["Bool", "Choice", "ConfigError", "Float", "Int", "Kwargs", "ListOf", "Rule", "Str",
-           "validate_config"]
+           "rules_of", "validate_config"]
 
 _HYDRA_KEYS = ("_target_", "_convert_", "_partial_", "_recursive_", "_args_")
 
@@ -260,6 +264,84 @@ class Kwargs:
         self.closed, self.hints, self.null = tuple(closed), dict(hints or {}), null
 
 
+Kinds = Mapping[str, Callable[..., Rule]]
+
+
+def rules_of(schema: type, *, kinds: Kinds | None = None) -> dict[str, Rule | Kwargs]:
+    """Dotted key -> rule of every field of the schema dataclass ``schema``.
+
+    A field's type gives the rule (``int``: :class:`Int`, ``float``: :class:`Float`, ``bool``,
+    ``str``, ``list[...]``: :class:`ListOf`, ``X | None``: null allowed) and its ``metadata``
+    the rest (:mod:`csar_torchrl.schema`: ``range``, ``choices``, ``items``, ``length``,
+    ``also``, ``doc``; ``kind`` names a rule of ``kinds``). A field typed with another schema
+    dataclass is a sub-section: its keys are joined with a dot (``consensus.order``), or, with a
+    ``target`` in its metadata, it is one :class:`Kwargs` section. A field of another type (a
+    callable, ``Any``) has no rule.
+
+    Examples:
+        >>> from dataclasses import dataclass
+        >>> from csar_torchrl.schema import option
+        >>> @dataclass
+        ... class Demo:
+        ...     every: int = option(1, range=(1, 100), doc="period")
+        ...     order: str | None = option("cta", choices=("cta", "atc"))
+        >>> rules = rules_of(Demo)
+        >>> rules["every"].describe(), rules["order"].want()
+        ('an integer >= 1 and <= 100', 'one of cta, atc or null')
+    """
+    hints = typing.get_type_hints(schema)
+    out: dict[str, Rule | Kwargs] = {}
+    for f in dataclasses.fields(schema):
+        hint, null = _optional(hints[f.name])
+        meta = f.metadata
+        if dataclasses.is_dataclass(hint) and "target" not in meta:
+            out.update({f"{f.name}.{k}": r for k, r in rules_of(hint, kinds=kinds).items()})
+            continue
+        rule = _rule_of(hint, meta, null=null, kinds=kinds or {})
+        if rule is not None:
+            out[f.name] = rule
+    return out
+
+
+def _optional(hint: Any) -> tuple[Any, bool]:
+    """``(X, True)`` for ``X | None``, else ``(hint, False)``."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(args) < len(typing.get_args(hint)):
+            return (args[0] if len(args) == 1 else hint), True
+    return hint, False
+
+
+def _rule_of(hint: Any, meta: Mapping[str, Any], *, null: bool,
+             kinds: Kinds) -> Rule | Kwargs | None:
+    doc = meta.get("doc", "")
+    if dataclasses.is_dataclass(hint):  # a section of keyword arguments
+        target = meta["target"]
+        return Kwargs(rules_of(hint, kinds=kinds), null=null,
+                      target=hint if target == "self" else None if target == "_target_"
+                      else target)
+    if "kind" in meta:
+        return kinds[meta["kind"]](null=null, doc=doc)
+    if "choices" in meta:
+        return Choice(*meta["choices"], null=null, doc=doc)
+    if typing.get_origin(hint) in (list, tuple, Sequence):
+        item, _ = _optional(typing.get_args(hint)[0])
+        lo, hi = meta.get("length", (0, None))
+        item_rule = _rule_of(item, meta.get("items", {}), null=False, kinds=kinds)
+        return ListOf(item_rule, min_len=lo, max_len=hi, null=null, doc=doc)
+    lo, hi = meta.get("range", (None, None))
+    if hint is bool:
+        return Bool(null=null, doc=doc)
+    if hint is int:
+        return Int(lo, hi, null=null, doc=doc)
+    if hint is float:
+        return Float(lo, hi, lo_open=meta.get("lo_open", False), hi_open=meta.get("hi_open", False),
+                     also=meta.get("also", ()), null=null, doc=doc)
+    if hint is str:
+        return Str(null=null, doc=doc)
+    return None
+
+
 def _plain(cfg: Any) -> Any:
     if isinstance(cfg, (DictConfig, ListConfig)):
         return OmegaConf.to_container(cfg, resolve=True)
@@ -320,7 +402,8 @@ def _check_kwargs(prefix: str, section: Any, spec: Kwargs, errors: list[str]) ->
             errors.append(rule.message(f"{prefix}.{key}", section[key], bad))
 
 
-def _walk(prefix: str, node: Any, schema: Mapping[str, Any], errors: list[str]) -> None:
+def _walk(prefix: str, node: Any, schema: Mapping[str, Any], errors: list[str],
+          renamed: Mapping[str, str]) -> None:
     for key, value in node.items():
         path = f"{prefix}{key}"
         spec = schema.get(path)
@@ -332,14 +415,15 @@ def _walk(prefix: str, node: Any, schema: Mapping[str, Any], errors: list[str]) 
                 errors.append(spec.message(path, value, bad))
         elif any(k.startswith(path + ".") for k in schema):
             if isinstance(value, Mapping):
-                _walk(path + ".", value, schema, errors)
+                _walk(path + ".", value, schema, errors, renamed)
             else:
                 subkeys = [k[len(path) + 1:] for k in schema if k.startswith(path + ".")]
                 errors.append(f"{path}={_show(value)}: must be a section (with keys "
                               f"{', '.join(subkeys)})")
         else:
             siblings = [k[len(prefix):].split(".")[0] for k in schema if k.startswith(prefix)]
-            errors.append(f"{path}: unknown key{_suggest(key, set(siblings))}")
+            hint = f"; {renamed[path]}" if path in renamed else _suggest(key, set(siblings))
+            errors.append(f"{path}: unknown key{hint}")
 
 
 def validate_config(
@@ -347,6 +431,7 @@ def validate_config(
     schema: Mapping[str, Any],
     *,
     checks: Sequence[Callable[[Mapping[str, Any]], str | None]] = (),
+    renamed: Mapping[str, str] | None = None,
 ) -> None:
     """Raises :class:`ConfigError` listing every unknown key and bad value of ``cfg``.
 
@@ -356,13 +441,15 @@ def validate_config(
 
     Keyword Args:
         checks: extra checks across keys; each returns an error message or ``None``.
+        renamed: dotted key -> what to write instead, for keys that were renamed (the error of
+            such a key names the new one).
     """
     try:
         plain = _plain(cfg)
     except Exception as err:  # an interpolation that does not resolve
         raise ConfigError(f"invalid config: cannot resolve it ({err})") from err
     errors: list[str] = []
-    _walk("", plain, schema, errors)
+    _walk("", plain, schema, errors, renamed or {})
     if not errors:
         errors = [m for m in (c(plain) for c in checks) if m]
     if errors:

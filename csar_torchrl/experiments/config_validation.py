@@ -7,20 +7,23 @@ checkpoint, ``reality_gap=nan`` trained on blank observations). Unknown keys (ty
 too, with the closest known key suggested; in a section of keyword arguments (``env.sim``,
 ``net``, ``agent``) the known keys are the parameters of the class it builds.
 
-Every size, count and seed has an upper bound too (the named constants below, each with why
-its number): ``seed=2**70`` used to pass and overflow in ``seed_everything`` after the
-pre-training had written its cache, ``agent.batch_size=10**9`` to grow until the machine ran out
-of memory. Floats must be finite, booleans real booleans (hydra reads ``maybe`` as a string), a
-number given to a string choice is told it must be a string. Checks across keys: the heightmap
-is the net's size and big enough for its trunks
+The rules are not written here: each config section is a schema dataclass next to what it
+configures (:class:`~csar_torchrl.training.AgentConfig`, the envs' and the net's schemas, the
+application's sections in :mod:`csar_torchrl.experiments.run_config`), its fields' types and
+``metadata`` (:mod:`csar_torchrl.schema`) the rules, read with
+:func:`~csar_torchrl.experiments.config_rules.rules_of`. Every size, count and seed has an upper
+bound there, each with why its number: ``seed=2**70`` used to pass and overflow in
+``seed_everything`` after the pre-training had written its cache, ``agent.batch_size=10**9`` to
+grow until the machine ran out of memory. Floats must be finite, booleans real booleans (hydra
+reads ``maybe`` as a string), a number given to a string choice is told it must be a string.
+Checks across keys (here): the heightmap is the net's size and big enough for its trunks
 (:func:`~csar_torchrl.modules.min_heightmap_size`), and every agent's in-memory replay fits in
 ``MAX_REPLAY_BYTES``.
 
-:data:`SCHEMAS` holds one schema per recipe (rules from
-:mod:`csar_torchrl.experiments.config_rules`), :data:`EXAMPLE_SCHEMAS` one per sota-style
-example (``recipes/examples/``), and :func:`validate_recipe_config` checks against them. Every
-key of a recipe's or example's own ``config.yaml`` must be in its schema (tests compose every
-recipe, example and preset): add a rule here with any new option.
+:data:`SCHEMAS` holds one schema per recipe, :data:`EXAMPLE_SCHEMAS` one per sota-style example
+(``recipes/examples/``), and :func:`validate_recipe_config` checks against them. Every key of a
+recipe's or example's own ``config.yaml`` must be in its schema (tests compose every recipe,
+example and preset): add a field to the section's schema with any new option.
 
 Examples:
     >>> from omegaconf import OmegaConf
@@ -36,8 +39,13 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import torch
 from omegaconf import DictConfig
 
+from csar_torchrl.envs.env_config import SimEnvConfig
+from csar_torchrl.envs.objects import OBJECT_SETS, SHAPE_KINDS, parse_object_set
+from csar_torchrl.envs.real import RealUR5Env
+from csar_torchrl.envs.real.real_env import _MOVED
 from csar_torchrl.experiments.config_rules import (
     Bool,
     Choice,
@@ -50,54 +58,30 @@ from csar_torchrl.experiments.config_rules import (
     Str,
     _is_number,
     _kind,
+    rules_of,
     validate_config,
+)
+from csar_torchrl.experiments.run_config import (
+    MAX_NUM_SIM,
+    MAX_THREADS,
+    CheckpointConfig,
+    ConsensusConfig,
+    CSARConfig,
+    DistConfig,
+    ExampleConfig,
+    LaunchConfig,
+)
+from csar_torchrl.modules import SuctionNet, min_heightmap_size
+from csar_torchrl.modules.net_config import NetConfig
+from csar_torchrl.schema import MAX_STEPS, SEED_MAX
+from csar_torchrl.training.agent_config import (
+    AgentConfig,
 )
 
 __all__ = ["EXAMPLE_SCHEMAS", "SCHEMAS", "ConfigError", "validate_recipe_config"]
 
-
-# ---------------------------------------------------------------------------- bounds
-# Upper bounds of the sizes and counts that scale memory or time: a value past one is a typo
-# (an extra 0, a float where an int goes), refused here in a second instead of an overflow,
-# a MemoryError or an endless run after the sim pre-training.
-
-#: seeds: numpy's legacy seed range (``np.random.seed`` refuses 2**32 and up, and
-#: ``seed_everything`` seeds it with ``seed % 2**32``, so larger seeds would alias smaller ones);
-#: ``torch.manual_seed`` overflows past 2**64
-SEED_MAX = 2**32 - 1
-#: iterations, step budgets and step periods: 3700x the paper's T = 270 real-robot steps, over
-#: 11 days at the ~1 s a CPU step takes
-MAX_STEPS = 1_000_000
-#: transitions in a replay: the prioritized sampler's sum tree holds them all from the start and
-#: LazyTensorStorage allocates them at the first add (``MAX_REPLAY_BYTES`` bounds their memory)
-MAX_REPLAY_CAPACITY = 1_000_000
-#: replayed transitions per step: the recipes replay 2 to 16; each one goes through both trunks
-#: with its activations kept for the backward pass, so 512 at 224x224 is already many GB
-MAX_BATCH_SIZE = 512
-#: heightmap side (pixels): the paper's 224 x ~2.3; replay, activations and Q map grow with its
-#: square. The smallest side depends on the net: :func:`csar_torchrl.modules.min_heightmap_size`
-MAX_HEIGHTMAP_SIZE = 512
-#: simulated agents: each is a PyBullet env, a net and a replay of its own (paper: up to 4)
-MAX_NUM_SIM = 64
-#: torch threads: more than the cores of any machine here only oversubscribes them
-MAX_THREADS = 256
-#: objects in a scene: a 0.448 m workspace holds ~80 cubes of 5 cm in one layer
-MAX_OBJECTS = 100
-#: channel widths of the lite trunks / the refinement: parameters grow with the square
-MAX_NET_WIDTH = 256
-#: input zoom of the net: activations grow with its square (the paper zooms 2x)
-MAX_ZOOM = 4.0
-#: camera pixels per side of the simulated camera: 4K (the paper's Kinect: 1280x720)
-MAX_CAMERA_SIDE = 4096
-#: checkpoints kept: each one dumps every agent's whole replay
-MAX_CHECKPOINTS_KEPT = 100
-#: frozen-eval scenes per cell and picks per scene (100 x 5 = 500 picks a cell, x cells x sets)
-MAX_EVAL_SCENES = 10_000
-MAX_PICKS_PER_SCENE = MAX_OBJECTS
 #: greedy picks per object set and seed (novel_objects)
 MAX_EVAL_PICKS = 100_000
-#: consensus rounds per mix (each is one all-reduce over every parameter)
-MAX_CONSENSUS_STEPS = 1_000
 #: bytes of every agent's replay storage (``storage: tensor``, RAM), estimated as
 #: ``agents x replay_capacity x REPLAY_BYTES_PER_PIXEL x heightmap_size**2``; a quarter of a
 #: 128 GiB machine
@@ -109,8 +93,9 @@ REPLAY_BYTES_PER_PIXEL = 14
 #: CartPole (consensus_cartpole): frames per agent, replay size and batch
 MAX_FRAMES = 100_000_000
 MAX_CARTPOLE_BATCH = 65_536
-#: object sets a frozen evaluation cell can hold
-_EVAL_OBJECT_SETS = ("cubes", "cylinders", "novel", "mixed", "unseen")
+#: keys renamed in a recipe config: old dotted key -> what to write now
+RENAMED = {"checkpoint.reset_envs": "renamed checkpoint.env_resync (rebuild | reseed | never; "
+                                    "'none' is now 'never')"}
 
 
 def _steps(lo: int = 1, *, null: bool = False, doc: str = "") -> Int:
@@ -122,70 +107,14 @@ def _seed(doc: str = "") -> Int:
     return Int(0, SEED_MAX, doc=doc or "numpy's 32-bit seed range")
 
 
-def _max_seed_stream() -> int:
-    """The last held-out stream whose scene seeds (``2**31 + stream * 10**6 + k``, see
-    :func:`~csar_torchrl.training.evaluate.heldout_scene_seeds`) all stay <= ``SEED_MAX``."""
-    from csar_torchrl.training.evaluate import HELDOUT_SEED_BASE, HELDOUT_STREAM_SIZE
-
-    return (SEED_MAX + 1 - HELDOUT_SEED_BASE) // HELDOUT_STREAM_SIZE - 1
-
-
-# ---------------------------------------------------------------------------- schemas
-_AGENT_RULES = {
-    "gamma": Float(0, 1, doc="discount factor"),
-    "lr": Float(0, lo_open=True, doc="learning rate"),
-    "momentum": Float(0, 1, hi_open=True),
-    "weight_decay": Float(0),
-    "optimizer": Choice("sgd", "adam"),
-    "eps_init": Float(0, 1, doc="initial exploration rate"),
-    "eps_end": Float(0, 1, doc="final exploration rate"),
-    "annealing_num_steps": _steps(),
-    "explore_local_fraction": Float(0, 1, doc="share of the epsilon picks next to the greedy "
-                                               "pixel (0: uniform only)"),
-    "explore_local_sigma": Float(0, lo_open=True, doc="offset std of a local pick, in pixels"),
-    "dense_reward_weight": Float(0, doc="weight of the dense Q-map regression on a sim's "
-                                        "reward map (0: off)"),
-    "target_update": Choice("hard", "soft"),
-    "target_update_interval": _steps(),
-    "tau": Float(0, 1, lo_open=True),
-    "replay_capacity": Int(1, MAX_REPLAY_CAPACITY, doc="transitions kept, all allocated"),
-    "batch_size": Int(0, MAX_BATCH_SIZE, doc="replayed transitions per step"),
-    "prioritized": Bool(),
-    "alpha": Float(0),
-    "beta": Float(0),
-    "storage": Choice("tensor", "memmap"),
-    "storage_dir": Str(null=True),
-    "reward_scale": Float(0, lo_open=True),
-    "loss_function": Choice("smooth_l1", "l2", "l1"),
-    "augment": Bool(doc="random flips / quarter turns of replayed transitions"),
-    "average_decay": Float(0, 1, hi_open=True,
-                           doc="EMA decay of the deployed network copy (0: none)"),
-    "use_action_mask": Bool(),
-    "act_in_eval_mode": Bool(),
-    "precision": Choice("fp32", "bf16", "auto"),
-    "device": Str(),
-}
-
-
-def agent_kwargs() -> Kwargs:
-    """The ``agent`` section: PixelDQNAgent's keyword arguments."""
-    from csar_torchrl.training.agent import PixelDQNAgent
-
-    return Kwargs(_AGENT_RULES, target=PixelDQNAgent)
-
-
 class _ObjectSet(Rule):
     """An object set or a ``+`` composition of sets and shape kinds (envs.objects)."""
 
     def describe(self) -> str:
-        from csar_torchrl.envs.objects import OBJECT_SETS, SHAPE_KINDS
-
         return (f"one of {', '.join(OBJECT_SETS)}, or sets and shape kinds "
                 f"({', '.join(SHAPE_KINDS)}) joined by '+'")
 
     def accepts(self, value: Any) -> bool:
-        from csar_torchrl.envs.objects import parse_object_set
-
         if not isinstance(value, str):
             return False
         try:
@@ -200,163 +129,120 @@ class _ObjectSet(Rule):
         return f"must be {self.want()}"
 
 
-_HEIGHTMAP = dict(lo=8, hi=MAX_HEIGHTMAP_SIZE,
-                  doc="pixels; SuctionNet needs >= 8, and more for a coarse trunk")
-#: keys SimUR5Env and RealUR5Env share
-_COMMON_ENV_RULES = {
-    "heightmap_size": Int(**_HEIGHTMAP),
-    "heightmap_resolution": Float(0, lo_open=True, doc="metres per pixel"),
-    "workspace_size": Float(0, lo_open=True, doc="metres"),
-    "table_height": Float(doc="metres"),
-    "num_objects": Int(1, MAX_OBJECTS),
-    "object_size": Float(0, lo_open=True, doc="metres"),
-    "porous_fraction": Float(0, 1, hi_open=True, doc="share of porous objects (never seal)"),
-    "max_steps": _steps(null=True, doc="steps per episode"),
-    "max_consecutive_failures": _steps(null=True),
-    "empty_threshold": Int(0, MAX_OBJECTS, doc="objects left when a scene counts as empty"),
-    "action_mask": Bool(),
-    "seed": _seed(),
-    "device": Str(null=True),
-    "run_type_checks": Bool(),
-    "allow_done_after_reset": Bool(),
-}
-_ENV_RULES = {  # SimUR5Env
-    **_COMMON_ENV_RULES,
-    "footprint_scale": Float(0.5, 3, also=(list, tuple),
-                             doc="top enlargement, or [lo, hi] drawn per scene"),
-    "reality_gap": Float(0, also=(dict,), doc="RealityGap scale: 0 none, 1 default"),
-    "reward_map": Bool(),
-    "object_set": _ObjectSet(),
-    "camera": Choice("orthographic", "pinhole"),
-    "motion": Choice("kinematic", "physics", doc="SimUR5Env's arm motion"),
-    "max_motion_steps": _steps(doc="physics steps of one arm move"),
-}
-_POSITIVE = dict(lo=0, lo_open=True)
+class _Device(Rule):
+    """A torch device string (``cpu``, ``cuda``, ``cuda:1``, ``mps``); ``null`` when allowed."""
+
+    def describe(self) -> str:
+        return "a torch device (cpu, cuda, cuda:0, mps, ...)"
+
+    def accepts(self, value: Any) -> bool:
+        if not isinstance(value, str):
+            return False
+        try:
+            torch.device(value)
+        except (RuntimeError, ValueError):
+            return False
+        return True
+
+    def problem(self, value: Any) -> str:
+        if not isinstance(value, str):
+            return f"must be {self.want()}, not {_kind(value)}"
+        return f"must be {self.want()}"
 
 
-def _real_env_kwargs() -> Kwargs:
-    """``env.real``: RealUR5Env's keyword arguments, its option groups as sub-sections."""
-    from csar_torchrl.envs.real import RealUR5Env, backend_options
-    from csar_torchrl.envs.real.real_env import _MOVED
+class _HydraNode(Rule):
+    """A hydra node to instantiate: a mapping with a dotted ``_target_``."""
 
-    def options(cls: type, rules: dict[str, Rule]) -> Kwargs:
-        return Kwargs(rules, target=cls, null=True)
+    def describe(self) -> str:
+        return "a mapping with a _target_ (dotted path of a class or function)"
 
-    rules: dict[str, Rule | Kwargs] = {
-        **_COMMON_ENV_RULES,
-        "reality_gap": Float(0, also=(dict,), doc="RealityGap scale: 0 none, 1 default"),
-        "object_set": _ObjectSet(),
-        "camera_resolution": ListOf(Int(1, MAX_CAMERA_SIDE), min_len=2, max_len=2,
-                                    doc="simulated camera [width, height]"),
-        "dry_run": Bool(doc="log arm commands instead of sending them"),
-        "calibration": Str(null=True, doc="camera calibration file"),
-        "pick": options(backend_options.PickOptions, {
-            k: Float(**_POSITIVE, doc="metres" if k != "grip_timeout" else "seconds")
-            for k in ("approach_height", "press_depth", "lift_height", "grip_timeout")}),
-        "motion": options(backend_options.MotionOptions, {
-            "travel_speed": Float(**_POSITIVE, doc="m/s of every travel move"),
-            "travel_acceleration": Float(**_POSITIVE, doc="m/s^2 of every move"),
-            "descent_speed": Float(**_POSITIVE, doc="m/s down to a surface")}),
-        "reset": options(backend_options.ResetOptions, {
-            "mode": Choice(*backend_options.RESET_MODES),
-            "placement_margin": Float(0, doc="metres"),
-            "free_spot_samples": Int(1, 100_000), "bin_pick_attempts": Int(1, 100)}),
-        "recovery": options(backend_options.RecoveryOptions, {
-            "max_attempts": Int(1, 100), "timeout": Float(**_POSITIVE, doc="seconds")}),
-    }
-    hints = {k: f"it is now {v}, e.g. +env.real.{v.split('=')[0]}.{k}=..."
-             for k, v in _MOVED.items()}
-    return Kwargs(rules, closed=(RealUR5Env,), hints=hints)
+    def accepts(self, value: Any) -> bool:
+        return isinstance(value, Mapping) and isinstance(value.get("_target_"), str)
 
 
-_NET_RULES = {
-    "variant": Choice("paper", "lite"),
-    "heightmap_size": Int(**_HEIGHTMAP),
-    "zoom": Float(0, MAX_ZOOM, lo_open=True, null=True, doc="input zoom (null: the variant's)"),
-    "lite_width": Int(1, MAX_NET_WIDTH),
-    "lite_stride": Choice(1, 2, 4, 8, doc="output stride of the lite trunks"),
-    "refine_width": Int(0, MAX_NET_WIDTH),
-    "trunk_weights": Str(null=True),
-    "depth_mean": Float(doc="metres"),
-    "depth_std": Float(0, lo_open=True, doc="metres"),
-    "channels_last": Bool(),
-}
+#: the rules of the fields whose metadata names a ``kind`` (:mod:`csar_torchrl.schema`)
+KINDS: dict[str, Callable[..., Rule]] = {"object_set": _ObjectSet, "device": _Device,
+                                         "hydra_node": _HydraNode}
 _FRACTION = dict(lo=0, hi=1, lo_open=True)
+_CAPACITY = AgentConfig().replay_capacity
 
 
+def _rules(schema: type) -> dict[str, Any]:
+    """The rules of a schema dataclass's fields (dotted keys)."""
+    return rules_of(schema, kinds=KINDS)
+
+
+# ---------------------------------------------------------------------------- schemas
 def _csar_schema() -> dict[str, Any]:
-    from csar_torchrl.experiments.experiment import RESET_MODES
-    from csar_torchrl.experiments.run_logger import LOGGER_BACKENDS
-    from csar_torchrl.training.strategies import STRATEGIES, TOPOLOGIES
+    s = _rules(CSARConfig)
+    s.pop("consensus.steps")  # the distributed mixer's rounds per mix
+    real = s["env.real"]  # RealUR5Env's **kwargs only catch the renamed options it refuses
+    real.closed = (RealUR5Env,)
+    real.hints = {k: f"it is now {v}, e.g. +env.real.{v.split('=')[0]}.{k}=..."
+                  for k, v in _MOVED.items()}
+    return s
 
+
+def _prefixed(prefix: str, schema: type) -> dict[str, Any]:
+    return {f"{prefix}.{k}": r for k, r in _rules(schema).items()}
+
+
+def _distributed_schema() -> dict[str, Any]:
+    s = _csar_schema()
+    for key in ("strategy", "num_sim", "parallel_envs", "progress", "overwrite",
+                "checkpoint.clean_on_finish", "resume_allow_changes"):
+        s.pop(key)
+    s.update({
+        "real_rank": Int(0, MAX_NUM_SIM, null=True), "real_host": Str(null=True),
+        "device": Str(), **_prefixed("launch", LaunchConfig), **_prefixed("dist", DistConfig),
+        "consensus.steps": _rules(ConsensusConfig)["steps"],
+        "checkpoint.keep": Int(2, _rules(CheckpointConfig)["keep"].hi,
+                               doc="distributed ranks may be one checkpoint apart"),
+        "log_every": _steps(),
+    })
+    return s
+
+
+def _pretrain_sim_schema() -> dict[str, Any]:
     return {
-        "seed": _seed(),
-        "num_threads": Int(1, MAX_THREADS, doc="torch threads"),
-        "strategy": Choice(*STRATEGIES),
-        "num_sim": Int(0, MAX_NUM_SIM, doc="simulated agents"),
-        "total_steps": _steps(0, doc="CSAR iterations"),
-        "parallel_envs": Bool(),
-        "env.sim": Kwargs(rules=_ENV_RULES),
-        "env.real": _real_env_kwargs(),
-        "net": Kwargs(rules=_NET_RULES),
-        "agent": agent_kwargs(),
-        "real_agent": agent_kwargs(),
-        "consensus.topology": Choice(*TOPOLOGIES),
-        "consensus.weights": Choice("metropolis", "max_degree"),
-        "consensus.center_self_weight": Float(0, 1, lo_open=True, hi_open=True, null=True,
-                                              doc="the star centre's (real robot's) own weight"),
-        "consensus.order": Choice("cta", "atc"),
-        "consensus.include_buffers": Bool(),
-        "consensus.every": _steps(doc="mix every k iterations"),
-        "pretrain.level": Float(**_FRACTION, null=True, doc="sim success to pre-train to"),
-        "pretrain.levels": ListOf(Float(**_FRACTION)),
-        "pretrain.max_steps": _steps(),
-        "pretrain.window": _steps(null=True, doc="picks the pre-training level is measured over"),
-        "pretrain.seed": _seed(),
-        "pretrain.level_measure": Choice("online", "frozen", doc="windowed online success, or "
-                                         "frozen greedy success on held-out sim scenes"),
-        "pretrain.frozen.every": _steps(doc="steps between two frozen level measurements"),
-        "pretrain.frozen.object_set": Choice(*_EVAL_OBJECT_SETS),
-        "pretrain.frozen.num_scenes": Int(1, MAX_EVAL_SCENES),
-        "pretrain.frozen.picks_per_scene": Int(1, MAX_PICKS_PER_SCENE),
-        "pretrain.frozen.seed_stream": Int(0, _max_seed_stream(),
-                                           doc="held-out scene seeds stay below 2**32"),
-        "pretrain.agent": agent_kwargs(),
-        "pretrain.env_sim": Kwargs(rules=_ENV_RULES),
-        "pretrain.net": Kwargs(rules=_NET_RULES, target="csar_torchrl.modules.SuctionNet"),
-        "pretrain.cache_dir": Str(),
-        "metrics.window": _steps(doc="attempts in the windowed success"),
-        "metrics.threshold": Float(**_FRACTION, doc="steps-to-threshold level"),
-        "checkpoint.every": _steps(doc="checkpoint and deterministic env reset period, steps"),
-        "checkpoint.keep": Int(1, MAX_CHECKPOINTS_KEPT),
-        "checkpoint.reset_envs": Choice(*RESET_MODES),
-        "checkpoint.clean_on_finish": Bool(),
-        "logger.backend": Choice(*LOGGER_BACKENDS),
-        "logger.exp_name": Str(),
-        "logger.project_name": Str(null=True, doc="W&B project"),
-        "logger.group_name": Str(null=True, doc="W&B group"),
-        "logger.mode": Choice("online", "offline", "disabled", doc="W&B mode"),
-        "runs_root": Str(),
+        "seed": _seed(), "device": Str(), "num_threads": Int(1, MAX_THREADS),
         "run_dir": Str(null=True),
-        "resume": Bool(),
-        "resume_allow_changes": ListOf(Str(), doc="keys that may differ on resume"),
-        "callbacks": ListOf(_HydraNode(), doc="runner ops, see csar_torchrl.training.runner"),
-        "overwrite": Bool(doc="start over in a run_dir that holds a run"),
-        "progress": Bool(),
-        # frozen greedy evaluation during training (experiments/frozen_eval.py, docs/evaluation.md)
-        "frozen_eval.every": _steps(0, doc="evaluation period, steps (0: off)"),
-        "frozen_eval.robots": ListOf(Str()),
-        "frozen_eval.cells": ListOf(Choice("sim", "real")),
-        "frozen_eval.object_sets": ListOf(Choice(*_EVAL_OBJECT_SETS)),
-        "frozen_eval.final_object_sets": ListOf(Choice(*_EVAL_OBJECT_SETS),
-                                                doc="evaluated at the last step only"),
-        "frozen_eval.at_start": Bool(doc="also evaluate the start, at step 0"),
-        "frozen_eval.keep_policies": Bool(doc="keep each evaluated policy (policies/)"),
-        "frozen_eval.num_scenes": Int(1, MAX_EVAL_SCENES),
-        "frozen_eval.picks_per_scene": Int(1, MAX_PICKS_PER_SCENE),
-        "frozen_eval.seed_stream": Int(0, _max_seed_stream(), doc="held-out scene seeds stay "
-                                                                  "below 2**32"),
+        "resume": Bool(), "overwrite": Bool(),
+        "resume_allow_changes": ListOf(Str()),
+        "env": Kwargs(rules={**_rules(SimEnvConfig),
+                             "object_set": Choice("cubes", "cylinders", "novel", "unseen")},
+                      target="csar_torchrl.envs.SimUR5Env"),
+        "net": Kwargs(rules=_rules(NetConfig), target=SuctionNet),
+        "agent": Kwargs(_rules(AgentConfig), target=AgentConfig),
+        "train.max_steps": _steps(), "train.success_target": Float(**_FRACTION),
+        "train.success_window": _steps(), "train.checkpoint_every": _steps(),
+        "logger.backend": Choice("csv", "tensorboard"),
     }
+
+
+def _cartpole_schema() -> dict[str, Any]:
+    consensus = _rules(ConsensusConfig)
+    return {
+        "seed": _seed(), "env.env_name": Str(), "agents.num_agents": Int(1, MAX_NUM_SIM),
+        "model.num_cells": ListOf(Int(1, 4096)),
+        "collector.frames_per_batch": Int(1, MAX_FRAMES),
+        "collector.total_frames": Int(1, MAX_FRAMES),
+        "collector.init_random_frames": Int(0, MAX_FRAMES), "collector.eps_start": Float(0, 1),
+        "collector.eps_end": Float(0, 1), "collector.annealing_frames": Int(1, MAX_FRAMES),
+        "buffer.buffer_size": Int(1, MAX_FRAMES),
+        "buffer.batch_size": Int(1, MAX_CARTPOLE_BATCH),
+        "optim.lr": Float(0, lo_open=True), "loss.gamma": Float(0, 1),
+        "loss.hard_update_freq": Int(1, MAX_FRAMES), "loss.num_updates": Int(1, 1_000),
+        "consensus.enabled": Bool(), "consensus.topology": Choice("complete", "ring", "star",
+                                                                 "line"),
+        **{f"consensus.{k}": consensus[k] for k in ("order", "every", "steps")},
+        "logger.log_interval": Int(1, MAX_FRAMES), "eval.num_episodes": Int(1, 10_000),
+    }
+
+
+def _study_common() -> dict[str, Any]:
+    return {"seeds": ListOf(_seed(), min_len=1), "csar_preset": Str(),
+            "csar_overrides": ListOf(Str()), "out_dir": Str()}
 
 
 def _csar_checks(cfg: Mapping[str, Any]) -> str | None:
@@ -387,8 +273,6 @@ def _merged(base: Mapping[str, Any] | None, overrides: Mapping[str, Any] | None,
 def _net_fits(net: Mapping[str, Any], side: Any, key: str, net_key: str = "net") -> str | None:
     """``side`` (the heightmap side at ``key``) is big enough for the trunks of ``net`` (the
     section at ``net_key``)."""
-    from csar_torchrl.modules import min_heightmap_size
-
     if not isinstance(side, int):
         return None
     variant = net.get("variant", "paper")
@@ -424,7 +308,7 @@ def _heightmap_checks(cfg: Mapping[str, Any]) -> str | None:
 
 def _replay_bytes(agents: Mapping[str, Any], count: int, side: Any) -> int:
     """Estimated RAM of ``count`` replays of ``agents``' kind (0: on disk, or no size)."""
-    cap = agents.get("replay_capacity", 10_000)
+    cap = agents.get("replay_capacity", _CAPACITY)
     if agents.get("storage", "tensor") != "tensor" or not isinstance(side, int) \
             or not isinstance(cap, int):
         return 0
@@ -448,7 +332,7 @@ def _replay_memory(cfg: Mapping[str, Any]) -> str | None:
     sims = cfg.get("num_sim") if isinstance(cfg.get("num_sim"), int) else 0
     nbytes = _replay_bytes(agent, sims, side) + _replay_bytes(real, 1, side)
     if nbytes > MAX_REPLAY_BYTES:
-        return _replay_message("agent.replay_capacity", agent.get("replay_capacity", 10_000),
+        return _replay_message("agent.replay_capacity", agent.get("replay_capacity", _CAPACITY),
                                sims + 1, side, nbytes)
     nbytes = _replay_bytes(pre, 1, side)
     if nbytes > MAX_REPLAY_BYTES:
@@ -476,64 +360,6 @@ def _one_agent_checks(env_key: str) -> Callable[[Mapping[str, Any]], str | None]
     return check
 
 
-class _HydraNode(Rule):
-    """A hydra node to instantiate: a mapping with a dotted ``_target_``."""
-
-    def describe(self) -> str:
-        return "a mapping with a _target_ (dotted path of a class or function)"
-
-    def accepts(self, value: Any) -> bool:
-        return isinstance(value, Mapping) and isinstance(value.get("_target_"), str)
-
-
-def _distributed_schema() -> dict[str, Any]:
-    s = _csar_schema()
-    for key in ("strategy", "num_sim", "parallel_envs", "progress", "overwrite",
-                "checkpoint.clean_on_finish", "resume_allow_changes"):
-        s.pop(key)
-    s.update({
-        "real_rank": Int(0, MAX_NUM_SIM, null=True), "real_host": Str(null=True),
-        "device": Str(),
-        "launch.nproc": Int(1, MAX_NUM_SIM + 1, null=True,
-                            doc="ranks started on 127.0.0.1 by this command"),
-        "dist.backend": Choice("auto", "gloo", "nccl"),
-        "dist.timeout_s": Float(0, lo_open=True), "dist.init_timeout_s": Float(0, lo_open=True),
-        "dist.master_addr": Str(null=True), "dist.master_port": Int(1, 65535, null=True),
-        "dist.interface": Str(null=True), "dist.degraded": Bool(),
-        "dist.degraded_grace_s": Float(0), "dist.allow_exposed_store": Bool(),
-        "consensus.steps": Int(1, MAX_CONSENSUS_STEPS), "metrics.disagreement_every": _steps(0),
-        "checkpoint.keep": Int(2, MAX_CHECKPOINTS_KEPT,
-                               doc="distributed ranks may be one checkpoint apart"),
-        "log_every": _steps(),
-    })
-    return s
-
-
-def _pretrain_sim_schema() -> dict[str, Any]:
-    from csar_torchrl.modules import SuctionNet
-
-    return {
-        "seed": _seed(), "device": Str(), "num_threads": Int(1, MAX_THREADS),
-        "run_dir": Str(null=True),
-        "resume": Bool(), "overwrite": Bool(),
-        "resume_allow_changes": ListOf(Str()),
-        "env": Kwargs(rules={**_ENV_RULES,
-                             "object_set": Choice("cubes", "cylinders", "novel", "unseen"),
-                             "reward": Choice("graded", "binary", "clearance")},
-                      target="csar_torchrl.envs.SimUR5Env"),
-        "net": Kwargs(rules=_NET_RULES, target=SuctionNet),
-        "agent": agent_kwargs(),
-        "train.max_steps": _steps(), "train.success_target": Float(**_FRACTION),
-        "train.success_window": _steps(), "train.checkpoint_every": _steps(),
-        "logger.backend": Choice("csv", "tensorboard"),
-    }
-
-
-def _study_common() -> dict[str, Any]:
-    return {"seeds": ListOf(_seed(), min_len=1), "csar_preset": Str(),
-            "csar_overrides": ListOf(Str()), "out_dir": Str()}
-
-
 class _Schemas(dict):
     """Recipe name -> schema, each built on first use (its rules import the library's classes)."""
 
@@ -559,23 +385,7 @@ SCHEMAS = _Schemas({
                               "eval_env": Choice("real", "sim", "auto"),
                               "num_picks": Int(1, MAX_EVAL_PICKS),
                               "num_threads": Int(1, MAX_THREADS)},
-    "consensus_cartpole": lambda: {
-        "seed": _seed(), "env.env_name": Str(), "agents.num_agents": Int(1, MAX_NUM_SIM),
-        "model.num_cells": ListOf(Int(1, 4096)),
-        "collector.frames_per_batch": Int(1, MAX_FRAMES),
-        "collector.total_frames": Int(1, MAX_FRAMES),
-        "collector.init_random_frames": Int(0, MAX_FRAMES), "collector.eps_start": Float(0, 1),
-        "collector.eps_end": Float(0, 1), "collector.annealing_frames": Int(1, MAX_FRAMES),
-        "buffer.buffer_size": Int(1, MAX_FRAMES),
-        "buffer.batch_size": Int(1, MAX_CARTPOLE_BATCH),
-        "optim.lr": Float(0, lo_open=True), "loss.gamma": Float(0, 1),
-        "loss.hard_update_freq": Int(1, MAX_FRAMES), "loss.num_updates": Int(1, 1_000),
-        "consensus.enabled": Bool(), "consensus.topology": Choice("complete", "ring", "star",
-                                                                 "line"),
-        "consensus.order": Choice("cta", "atc"), "consensus.every": Int(1, MAX_FRAMES),
-        "consensus.steps": Int(1, MAX_CONSENSUS_STEPS),
-        "logger.log_interval": Int(1, MAX_FRAMES), "eval.num_episodes": Int(1, 10_000),
-    },
+    "consensus_cartpole": _cartpole_schema,
 })
 
 
@@ -585,29 +395,6 @@ SCHEMAS = _Schemas({
 # the keys the example sets itself (:data:`_EXAMPLE_OWN_KEYS`).
 
 
-class _Device(Rule):
-    """A torch device string (``cpu``, ``cuda``, ``cuda:1``, ``mps``); ``null`` when allowed."""
-
-    def describe(self) -> str:
-        return "a torch device (cpu, cuda, cuda:0, mps, ...)"
-
-    def accepts(self, value: Any) -> bool:
-        import torch
-
-        if not isinstance(value, str):
-            return False
-        try:
-            torch.device(value)
-        except (RuntimeError, ValueError):
-            return False
-        return True
-
-    def problem(self, value: Any) -> str:
-        if not isinstance(value, str):
-            return f"must be {self.want()}, not {_kind(value)}"
-        return f"must be {self.want()}"
-
-
 #: section -> key -> what sets it in the examples (a value there would be passed twice)
 _EXAMPLE_OWN_KEYS = {
     "env": {"seed": "the top-level seed (env k: seed + k)", "device": "the top-level device"},
@@ -615,63 +402,15 @@ _EXAMPLE_OWN_KEYS = {
 }
 
 
-def _example_common() -> dict[str, Any]:
-    """Keys both examples share (their ``config.yaml`` top level and sections)."""
-    return {
-        "seed": _seed(), "num_threads": Int(1, MAX_THREADS, doc="torch threads"),
-        "run_dir": Str(null=True), "progress": Bool(doc="tqdm progress bar"),
-        "device": _Device(null=True, doc="null: torchrl's get_available_device()"),
-        "env": Kwargs(rules={**_ENV_RULES, "reward": Choice("graded", "binary", "clearance")},
-                      target="csar_torchrl.envs.SimUR5Env"),
-        "net": Kwargs(rules=_NET_RULES, target="csar_torchrl.modules.SuctionNet"),
-        "collector.total_frames": _steps(doc="frames (picks) to collect"),
-        "collector.frames_per_batch": _steps(),
-        "collector.eps_start": Float(0, 1, doc="initial exploration rate"),
-        "collector.eps_end": Float(0, 1, doc="final exploration rate"),
-        "collector.annealing_frames": _steps(),
-        "buffer.buffer_size": Int(1, MAX_REPLAY_CAPACITY, doc="replay elements, all allocated"),
-        "buffer.batch_size": Int(1, MAX_BATCH_SIZE, doc="replayed elements per optimizer step"),
-        "optim.lr": Float(0, lo_open=True, doc="learning rate"),
-        "optim.momentum": Float(0, 1, hi_open=True),
-        "optim.max_grad_norm": Float(0, lo_open=True),
-        "loss.gamma": Float(0, 1, doc="discount factor"),
-        "loss.loss_function": Choice("smooth_l1", "l2", "l1"),
-        "loss.reward_scale": Float(0, lo_open=True),
-        "loss.hard_update_every": _steps(doc="target copy after every k optimizer steps "
-                                         "(= TorchRL HardUpdate's interval k - 1)"),
-        "loss.num_updates": Int(1, 1_000, doc="optimizer steps per collected batch"),
-        "logger.backend": Choice("csv", "tensorboard", "wandb", null=True),
-        "logger.exp_name": Str(),
-        "logger.project_name": Str(null=True, doc="W&B project"),
-        "logger.group_name": Str(null=True, doc="W&B group"),
-        "logger.mode": Choice("online", "offline", "disabled", doc="W&B mode"),
-        "logger.log_interval": _steps(doc="frames between logs"),
-    }
+_DQN_ONLY = ("collector.init_random_frames", "buffer.prioritized", "optim.optimizer",
+             "logger.test_interval", "logger.num_test_episodes", "logger.success_window")
 
 
-def _dqn_suction_schema() -> dict[str, Any]:
-    return {
-        **_example_common(),
-        "collector.init_random_frames": _steps(0),
-        "buffer.prioritized": Bool(),
-        "optim.optimizer": Choice("sgd", "adam"),
-        "logger.test_interval": _steps(doc="frames between greedy evaluations"),
-        "logger.num_test_episodes": Int(1, MAX_EVAL_SCENES),
-        "logger.success_window": _steps(doc="picks in the windowed training success"),
-    }
-
-
-def _csar_trainer_schema() -> dict[str, Any]:
-    from csar_torchrl.training.strategies import TOPOLOGIES
-
-    return {
-        **_example_common(),
-        "agents.num_agents": Int(1, MAX_NUM_SIM, doc="simulated UR5s, one agent each"),
-        "agents.parallel_envs": Bool(),
-        "consensus.topology": Choice(*TOPOLOGIES, doc="a Topology constructor"),
-        "consensus.order": Choice("cta", "atc"),
-        "consensus.every": _steps(doc="mix every k optimizer steps"),
-    }
+def _example_schema(drop: tuple[str, ...]) -> dict[str, Any]:
+    """:class:`~csar_torchrl.experiments.run_config.ExampleConfig`'s rules less ``drop`` (keys
+    or sections)."""
+    return {k: r for k, r in _rules(ExampleConfig).items()
+            if not any(k == d or k.startswith(d + ".") for d in drop)}
 
 
 def _example_checks(cfg: Mapping[str, Any]) -> str | None:
@@ -704,8 +443,11 @@ def _example_checks(cfg: Mapping[str, Any]) -> str | None:
 
 
 #: example name -> schema (recipes/examples/<name>/config.yaml); checked like the recipes'
-EXAMPLE_SCHEMAS = _Schemas({"dqn_suction": _dqn_suction_schema,
-                            "csar_trainer": _csar_trainer_schema})
+EXAMPLE_SCHEMAS = _Schemas({
+    "dqn_suction": lambda: _example_schema(("agents", "consensus")),
+    "csar_trainer": lambda: _example_schema(_DQN_ONLY + tuple(
+        f"consensus.{k}" for k in ("weights", "center_self_weight", "include_buffers", "steps"))),
+})
 CHECKS: dict[str, tuple[Callable[[Mapping[str, Any]], str | None], ...]] = {
     "dqn_suction": (_example_checks,),
     "csar_trainer": (_example_checks,),
@@ -729,4 +471,4 @@ def validate_recipe_config(recipe: str, cfg: Mapping[str, Any] | DictConfig) -> 
     else:
         raise ValueError(f"no config schema for recipe {recipe!r}; known: "
                          f"{SCHEMAS.names() + EXAMPLE_SCHEMAS.names()}.")
-    validate_config(cfg, schema, checks=CHECKS.get(recipe, ()))
+    validate_config(cfg, schema, checks=CHECKS.get(recipe, ()), renamed=RENAMED)

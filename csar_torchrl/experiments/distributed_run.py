@@ -254,8 +254,8 @@ class DistributedCSARRun(RankCollectives):
         runner = Runner(loop, agents=[agent], tracker=tracker, logger=None,
                         checkpointer=self.checkpointer, total_steps=total,
                         every=int(cfg.checkpoint.every),
-                        reset_envs=str(cfg.checkpoint.get("reset_envs", "rebuild")), seed=seed,
-                        mixer=mixer, on_checkpoint=lambda k: self.log.info("checkpoint step %d", k))
+                        env_resync=str(cfg.checkpoint.get("env_resync", "rebuild")), seed=seed,
+                        on_checkpoint=lambda k: self.log.info("checkpoint step %d", k))
         rng = None
         if start > 0:
             folder = self.checkpointer.path(start)

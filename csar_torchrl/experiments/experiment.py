@@ -6,13 +6,13 @@ loop, :class:`~csar_torchrl.training.runner.Runner` (one CSAR iteration per step
 in front of the ``sim_and_real`` / ``sim_to_real`` / ``shared_replay`` phase.
 
 Determinism and resume. A PyBullet world cannot be saved, so at step 0 and at every checkpoint
-boundary (``checkpoint.every`` steps) every env is rebuilt (``checkpoint.reset_envs: rebuild``;
+boundary (``checkpoint.every`` steps) every env is rebuilt (``checkpoint.env_resync: rebuild``;
 ``reseed`` only calls ``set_seed``) with a seed derived from ``(seed, robot, step)`` and reset;
 then the RNG states are captured and the checkpoint is written. An uninterrupted run does
 exactly the same resets, so a run killed at any point and resumed from its last checkpoint
 replays the same steps and ends with the same metrics. The checkpoint period is therefore part
 of the experiment (it is in the pre-training cache key). On a physical robot use
-``checkpoint.reset_envs: none`` (no scene resets at checkpoints; resume is then approximate).
+``checkpoint.env_resync: never`` (no scene resets at checkpoints; resume is then approximate).
 """
 
 from __future__ import annotations
@@ -53,7 +53,6 @@ from csar_torchrl.training.checkpoint import (
 from csar_torchrl.training.csar import CSARLoop, derive_seed
 from csar_torchrl.training.metrics import SuccessTracker
 from csar_torchrl.training.runner import (
-    RESET_MODES,
     Disagreement,
     GroupRates,
     ProgressBar,
@@ -109,11 +108,10 @@ def build_envs(cfg: DictConfig, names: Sequence[str], *, seeds: Sequence[int] | 
 
 def build_agents(cfg: DictConfig, action_spec, num: int, *, agent_overrides=None) -> list:
     """``num`` PixelDQNAgents, each with its own net (``cfg.net``), target, replay, optimizer."""
-    from csar_torchrl.training.agent import PixelDQNAgent
+    from csar_torchrl.training.agent import AgentConfig, PixelDQNAgent
 
-    kwargs = dict(_plain(cfg.agent))
-    kwargs.update(dict(agent_overrides or {}))
-    return [PixelDQNAgent(instantiate(cfg.net), action_spec=action_spec, **kwargs)
+    config = AgentConfig(**{**_plain(cfg.agent), **dict(agent_overrides or {})})
+    return [PixelDQNAgent(instantiate(cfg.net), action_spec=action_spec, config=config)
             for _ in range(num)]
 
 
@@ -248,9 +246,6 @@ def train(
     run_dir = Path(run_dir)
     layout = robot_layout(strategy, int(cfg.num_sim))
     window, threshold = int(cfg.metrics.window), float(cfg.metrics.threshold)
-    reset_envs = str(cfg.checkpoint.get("reset_envs", "rebuild"))
-    if reset_envs not in RESET_MODES:
-        raise ValueError(f"checkpoint.reset_envs must be one of {RESET_MODES}, got {reset_envs!r}.")
     seed_everything(seed)
     checkpointer = RunCheckpointer(run_dir / "checkpoints", keep=int(cfg.checkpoint.keep))
     # a bad LATEST falls back to the newest complete checkpoint (with a warning), never to 0
@@ -298,7 +293,7 @@ def train(
                            measured=state.get("levels_measured"))
     runner = Runner(loop, agents=agents, tracker=tracker, checkpointer=checkpointer,
                     logger=None, total_steps=total_steps, every=int(cfg.checkpoint.every),
-                    reset_envs=reset_envs, seed=seed, mixer=mixer,
+                    env_resync=str(cfg.checkpoint.get("env_resync", "rebuild")), seed=seed,
                     extra_state=lambda: {"levels_reached": levels_op.reached,
                                          "levels_measured": levels_op.measured})
     rng = runner.restore(state) if start > 0 else None
@@ -403,7 +398,7 @@ def _pretrain_parts(cfg: DictConfig) -> dict[str, Any]:
         "seed": int(cfg.pretrain.seed),
         "window": int(cfg.metrics.window),
         "checkpoint_every": int(cfg.checkpoint.every),
-        "reset_envs": str(cfg.checkpoint.get("reset_envs", "rebuild")),
+        "env_resync": str(cfg.checkpoint.get("env_resync", "rebuild")),
     }
 
 

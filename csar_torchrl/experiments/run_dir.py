@@ -65,6 +65,11 @@ RESUME_ADDED_DEFAULTS = {
     "pretrain.window": None,
     "net.refine_width": 0,
 }
+#: keys renamed after runs were written: old dotted key -> the new key and its values. A run
+#: folder whose config.yaml has an old key is refused on resume with the new key named (never
+#: read as the new one behind the user's back)
+RESUME_RENAMED = {"checkpoint.reset_envs": "checkpoint.env_resync (rebuild | reseed | never; "
+                                           "'none' is now 'never')"}
 
 
 class RunDirError(ValueError):
@@ -303,6 +308,13 @@ def check_resume_config(
     if not path.is_file():
         return {}
     old = _load_saved_config(path)
+    flat = flatten_config(old)
+    for key, now in RESUME_RENAMED.items():
+        if key in flat:
+            raise ConfigChangedError(
+                f"{path} has {key}={flat[key]!r}, a key renamed since the run was written: it "
+                f"is now {now}. Fix: rename it in that file (with its value) and resume, or "
+                "start a new run_dir.")
     new = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
     allow = [str(k) for k in allow]
     diff = _changed(old, new, operational)

@@ -6,6 +6,7 @@ Nothing here reads run folders or recipe configs; that is the application,
 """
 
 from csar_torchrl.training.agent import PixelDQNAgent
+from csar_torchrl.training.agent_config import AgentConfig
 from csar_torchrl.training.checkpoint import (
     CheckpointError,
     capture_rng_state,
@@ -30,6 +31,7 @@ from csar_torchrl.training.strategies import (
 
 __all__ = [
     "PixelDQNAgent",
+    "AgentConfig",
     "CheckpointError",
     "save_checkpoint",
     "load_checkpoint",

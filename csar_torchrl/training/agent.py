@@ -14,6 +14,7 @@ them (combine-then-adapt) or after the step (adapt-then-combine).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from typing import Any
 
@@ -40,6 +41,7 @@ from csar_torchrl.modules import (
     resolve_precision,
 )
 from csar_torchrl.objectives import make_dqn_loss, make_target_updater
+from csar_torchrl.training.agent_config import AgentConfig
 from csar_torchrl.training.checkpoint import CheckpointError
 
 __all__ = ["PixelDQNAgent"]
@@ -61,79 +63,19 @@ class PixelDQNAgent:
 
     Keyword Args:
         action_spec (Categorical): ``env.action_spec``, ``Categorical(H*W)``.
-        gamma (float): discount (paper 0.5).
-        lr (float): learning rate (paper 1e-4).
-        optimizer (str): ``"sgd"`` (with ``momentum``, as in VPG) or ``"adam"``.
-        momentum (float): SGD momentum.
-        weight_decay (float): L2 weight decay.
-        eps_init, eps_end (float): epsilon-greedy start and end (paper 0.5 -> 0.1).
-        annealing_num_steps (int): optimizer steps over which epsilon anneals.
-        explore_local_fraction (float): share of the exploring (epsilon) picks made next to
-            the greedy pixel instead of uniformly (0, the default: TorchRL's
-            ``EGreedyModule``; :class:`~csar_torchrl.modules.PixelEGreedyModule`).
-        explore_local_sigma (float): standard deviation of a local pick's offset from the
-            greedy pixel, in heightmap pixels.
-        target_update (str): ``"hard"`` (copy the net, BatchNorm statistics included, after
-            every ``target_update_interval`` steps) or ``"soft"`` (Polyak with ``tau`` every
-            step, BatchNorm statistics included); see
-            :func:`~csar_torchrl.objectives.make_target_updater`.
-        target_update_interval (int): hard-update period ``k`` in optimizer steps: copies after
-            steps k, 2k, ... (:class:`~csar_torchrl.objectives.HardTargetUpdate` ``every=k``;
-            TorchRL's ``HardUpdate(value_network_update_interval=k - 1)`` has this timing).
-        tau (float): soft-update rate.
-        replay_capacity (int): replay size.
-        batch_size (int): replayed transitions per step; each step trains on the newest
-            transition plus ``batch_size`` replayed ones (0: newest only).
-        prioritized (bool): TD-error prioritised replay.
-        alpha, beta (float): prioritisation exponents.
-        storage (str): ``"tensor"`` (RAM) or ``"memmap"`` (disk, under ``storage_dir``).
-        storage_dir (path, optional): memmap folder.
-        reward_scale (float): rewards are multiplied by this in the loss (stored unscaled), e.g.
-            1/2000 keeps the paper's 0..2000 rewards in the Huber loss's quadratic zone.
-        loss_function (str): ``"smooth_l1"`` (Huber, paper), ``"l2"`` or ``"l1"``.
-        dense_reward_weight (float): > 0: transitions that carry a ``"reward_map"`` (a
-            simulator's ground-truth reward of every pixel, ``SimUR5Env(reward_map=True)``)
-            also regress the whole Q map onto it, with this weight
-            (:class:`~csar_torchrl.objectives.DenseRewardDQNLoss`; scaled by
-            ``reward_scale``); transitions without one (a real robot's) train as before.
-            0 (the default): the paper's loss.
-        augment (bool): train on a random flip / quarter turn of every transition of the batch
-            (:class:`~csar_torchrl.data.RandomD4`; the Q-map is equivariant to the 8 symmetries
-            of the square heightmap). Draws from torch's global RNG (checkpointed).
-        use_action_mask (bool): respect ``"action_mask"`` (bool ``[H*W]``) in greedy and random
-            actions and in the target's max.
-        average_decay (float): keep an exponential moving average of the network's parameters
-            and BatchNorm statistics (``torch.optim.swa_utils.AveragedModel``), updated after
-            every step once the parameters are final (after the consensus mix), with this
-            decay; ``0`` (the default) keeps none. It is the policy to deploy
-            (:meth:`deployed_actor`): one SGD step's noise moves a frozen greedy policy a lot,
-            and the average over the last ~``1 / (1 - decay)`` steps moves it less. It never
-            trains, acts during training or takes part in consensus.
-        act_in_eval_mode (bool): select actions with BatchNorm in eval mode (running statistics).
-            Acting then runs on :attr:`acting_net`, an
-            :class:`~csar_torchrl.modules.InferenceCopy` of the net (BatchNorm folded, cast to
-            the compute dtype once per change of the net, channels_last), under
-            ``torch.inference_mode``.
-        precision (str): ``"fp32"``, ``"bf16"`` or ``"auto"``. bf16 computes in bfloat16
-            (training under ``torch.autocast``, acting on a bf16 inference copy) while the
-            master weights, gradients, optimizer state, consensus mixing and checkpoints stay
-            float32. ``"auto"`` picks bf16 only where the device has native bf16 (AMX /
-            AVX512-BF16 CPUs, GPUs of compute capability >= 8.0) and logs the choice; on
-            other CPUs bf16 is emulated and slower. The resolved value is
-            :attr:`precision`. Defaults to ``"auto"`` (bf16 learned as well as fp32 in
-            ``benchmarks/bench_precision_learning.py``; see docs/performance.md).
-        device: torch device of the network and the replay storage. On an accelerator
-            (``"cuda"``) :meth:`backward` returns its metrics as 0-d tensors so that the step
-            does not wait for the device (``float()`` them when a number is needed).
+        config (AgentConfig): the agent's options (:class:`~csar_torchrl.training.AgentConfig`,
+            the ``agent`` yaml section; default: ``AgentConfig()``). :attr:`config` holds it
+            with ``precision`` resolved; checkpoints hold its ``dataclasses.asdict``.
 
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl.data import Categorical
         >>> from csar_torchrl.modules import SuctionNet
-        >>> from csar_torchrl.training import PixelDQNAgent
+        >>> from csar_torchrl.training import AgentConfig, PixelDQNAgent
         >>> net = SuctionNet("lite", heightmap_size=16)
-        >>> agent = PixelDQNAgent(net, action_spec=Categorical(256), batch_size=2)
+        >>> agent = PixelDQNAgent(net, action_spec=Categorical(256),
+        ...                       config=AgentConfig(batch_size=2))
         >>> obs = dict(color_heightmap=torch.zeros(3, 16, 16, dtype=torch.uint8),
         ...            depth_heightmap=torch.zeros(1, 16, 16))
         >>> td = agent.act(TensorDict(obs))
@@ -150,131 +92,79 @@ class PixelDQNAgent:
         net: nn.Module,
         *,
         action_spec: Categorical,
-        gamma: float = 0.5,
-        lr: float = 1e-4,
-        optimizer: str = "sgd",
-        momentum: float = 0.9,
-        weight_decay: float = 0.0,
-        eps_init: float = 0.5,
-        eps_end: float = 0.1,
-        annealing_num_steps: int = 270,
-        explore_local_fraction: float = 0.0,
-        explore_local_sigma: float = 1.5,
-        target_update: str = "hard",
-        target_update_interval: int = 10,
-        tau: float = 0.05,
-        replay_capacity: int = 10_000,
-        batch_size: int = 16,
-        prioritized: bool = True,
-        alpha: float = 0.6,
-        beta: float = 0.4,
-        storage: str = "tensor",
-        storage_dir: str | os.PathLike | None = None,
-        reward_scale: float = 1.0,
-        loss_function: str = "smooth_l1",
-        dense_reward_weight: float = 0.0,
-        augment: bool = False,
-        average_decay: float = 0.0,
-        use_action_mask: bool = False,
-        act_in_eval_mode: bool = True,
-        precision: str = "auto",
-        device: str | torch.device = "cpu",
+        config: AgentConfig | None = None,
     ) -> None:
-        if batch_size < 0:
-            raise ValueError(f"batch_size (replayed transitions per step) must be >= 0, got "
-                             f"{batch_size}.")
-        if lr <= 0:
-            raise ValueError(f"lr must be > 0, got {lr}.")
-        if not 0.0 <= dense_reward_weight < float("inf"):  # also refuses NaN
-            raise ValueError(f"dense_reward_weight must be a finite number >= 0 (0: off), got "
-                             f"{dense_reward_weight}.")
-        if not 0.0 <= average_decay < 1.0:  # also refuses NaN
-            raise ValueError(f"average_decay must be in [0, 1) (0: no averaged copy), got "
-                             f"{average_decay}.")
-        self.device = torch.device(device)
-        self.precision = resolve_precision(precision, self.device)
+        c = AgentConfig() if config is None else config
+        self.device = torch.device(c.device)
+        self.precision = resolve_precision(c.precision, self.device)
         self.compute_dtype = compute_dtype(self.precision)
         self.net = net.to(self.device)
         action_spec = action_spec.clone().to(self.device)
         self.greedy_policy, self.policy, self.exploration_module = make_policies(
             self.net,
             action_spec=action_spec,
-            eps_init=eps_init,
-            eps_end=eps_end,
-            annealing_num_steps=annealing_num_steps,
-            use_action_mask=use_action_mask,
-            local_fraction=explore_local_fraction,
-            local_sigma=explore_local_sigma,
+            eps_init=c.eps_init,
+            eps_end=c.eps_end,
+            annealing_num_steps=c.annealing_num_steps,
+            use_action_mask=c.use_action_mask,
+            local_fraction=c.explore_local_fraction,
+            local_sigma=c.explore_local_sigma,
         )
         self.loss_module = make_dqn_loss(
-            self.greedy_policy, gamma=gamma, loss_function=loss_function,
-            dense_reward_weight=float(dense_reward_weight),
+            self.greedy_policy, gamma=c.gamma, loss_function=c.loss_function,
+            dense_reward_weight=float(c.dense_reward_weight),
         )
         # no buffer tying needed: the consensus mixer writes into the net's storage in
         # place, which the loss's own BatchNorm buffer objects share
         # acting: a frozen eval-mode copy of the net, refreshed whenever the net changed
         self.acting_net: InferenceCopy | None = None
         self._act_greedy, self._act_policy = self.greedy_policy, self.policy
-        if act_in_eval_mode:
+        if c.act_in_eval_mode:
             self.acting_net = InferenceCopy(self.net, dtype=self.compute_dtype)
             self._act_greedy = make_q_actor(self.acting_net, action_spec=action_spec,
-                                            use_action_mask=use_action_mask)
+                                            use_action_mask=c.use_action_mask)
             self._act_policy = TensorDictSequential(self._act_greedy, self.exploration_module)
         self.target_updater = make_target_updater(
-            self.loss_module, kind=target_update, every=target_update_interval, tau=tau
+            self.loss_module, kind=c.target_update, every=c.target_update_interval, tau=c.tau
         )
         params = list(self.net.parameters())
-        if optimizer == "sgd":
+        if c.optimizer == "sgd":
             self.optimizer = torch.optim.SGD(
-                params, lr=lr, momentum=momentum, weight_decay=weight_decay
+                params, lr=c.lr, momentum=c.momentum, weight_decay=c.weight_decay
             )
-        elif optimizer == "adam":
-            self.optimizer = torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)
-        else:
-            raise ValueError(f"optimizer must be 'sgd' or 'adam', got {optimizer!r}.")
+        else:  # "adam" (AgentConfig refuses any other)
+            self.optimizer = torch.optim.Adam(params, lr=c.lr, weight_decay=c.weight_decay)
         self.replay_buffer = make_replay_buffer(
-            capacity=replay_capacity,
-            batch_size=max(batch_size, 1),
-            prioritized=prioritized,
-            alpha=alpha,
-            beta=beta,
-            storage=storage,
-            storage_dir=storage_dir,
+            capacity=c.replay_capacity,
+            batch_size=max(c.batch_size, 1),
+            prioritized=c.prioritized,
+            alpha=c.alpha,
+            beta=c.beta,
+            storage=c.storage,
+            storage_dir=c.storage_dir,
             device=self.device,
         )
-        self.batch_size = int(batch_size)
-        self.reward_scale = float(reward_scale)
+        self.batch_size = int(c.batch_size)
+        self.reward_scale = float(c.reward_scale)
         side = int(round(int(action_spec.space.n) ** 0.5))
         self._augment = None
-        if augment:
+        if c.augment:
             if side * side != int(action_spec.space.n):
                 raise ValueError(f"augment=True needs a square heightmap; the action spec has "
                                  f"{int(action_spec.space.n)} pixels.")
             self._augment = RandomD4(side, side)
-        self.act_in_eval_mode = act_in_eval_mode
+        self.act_in_eval_mode = c.act_in_eval_mode
         self.averaged_net: AveragedModel | None = None
-        if average_decay > 0:
+        if c.average_decay > 0:
             self.averaged_net = AveragedModel(
-                self.net, multi_avg_fn=get_ema_multi_avg_fn(average_decay), use_buffers=True)
+                self.net, multi_avg_fn=get_ema_multi_avg_fn(c.average_decay), use_buffers=True)
             self.averaged_net.eval()
         self.step = 0
         self._newest_index: int | None = None
         self._pending: TensorDictBase | None = None
-        self.config: dict[str, Any] = dict(
-            num_actions=int(action_spec.space.n),
-            gamma=float(gamma), lr=float(lr), optimizer=optimizer, momentum=float(momentum),
-            eps_init=float(eps_init), eps_end=float(eps_end),
-            annealing_num_steps=int(annealing_num_steps),
-            explore_local_fraction=float(explore_local_fraction),
-            explore_local_sigma=float(explore_local_sigma), target_update=target_update,
-            target_update_interval=int(target_update_interval), tau=float(tau),
-            replay_capacity=int(replay_capacity), batch_size=int(batch_size),
-            prioritized=bool(prioritized), reward_scale=float(reward_scale),
-            loss_function=loss_function, dense_reward_weight=float(dense_reward_weight),
-            augment=bool(augment),
-            average_decay=float(average_decay), use_action_mask=bool(use_action_mask),
-            precision=self.precision,
-        )
+        self.num_actions = int(action_spec.space.n)
+        #: the options the agent was built with, ``precision`` resolved
+        self.config = dataclasses.replace(c, precision=self.precision)
 
     # ------------------------------------------------------------------ acting
     @property
@@ -371,7 +261,7 @@ class PixelDQNAgent:
         if self._pending is None:
             raise RuntimeError("optimizer_step() without backward(): call backward() first.")
         self.optimizer.step()
-        if self.config["prioritized"]:
+        if self.config.prioritized:
             self.replay_buffer.update_tensordict_priority(self._pending)
         self._pending = None
         if update_target:
@@ -395,9 +285,9 @@ class PixelDQNAgent:
         """
         if self.averaged_net is None:
             return None
-        spec = Categorical(self.config["num_actions"], device=self.device)
+        spec = Categorical(self.num_actions, device=self.device)
         return make_q_actor(self.averaged_net.module, action_spec=spec,
-                            use_action_mask=self.config["use_action_mask"]).eval()
+                            use_action_mask=self.config.use_action_mask).eval()
 
     def train_step(self) -> dict[str, float]:
         """``backward()`` then ``optimizer_step()``; returns loss, td_error, step, epsilon.
@@ -415,7 +305,7 @@ class PixelDQNAgent:
     def state_dict(self) -> dict[str, Any]:
         """Network, target, optimizer, target-updater counter, epsilon, step counters, config."""
         return {
-            "config": dict(self.config),
+            "config": self._saved_config(),
             "net": self.net.state_dict(),
             "loss": self.loss_module.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -428,6 +318,10 @@ class PixelDQNAgent:
                 "averaged_count": int(self.averaged_net.n_averaged)}),
         }
 
+    def _saved_config(self) -> dict[str, Any]:
+        """:attr:`config` as plain data (``dataclasses.asdict``) and the action count."""
+        return {**dataclasses.asdict(self.config), "num_actions": self.num_actions}
+
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Loads :meth:`state_dict` in place (Parameter objects keep their identity).
 
@@ -439,11 +333,9 @@ class PixelDQNAgent:
                 "not a PixelDQNAgent state dict (no 'config'/'net'); pass agent.state_dict() or "
                 "the 'agent' entry of a checkpoint."
             )
-        diff = {
-            k: (state["config"].get(k), self.config[k])
-            for k in _STRUCTURAL
-            if state["config"].get(k) != self.config[k]
-        }
+        mine = self._saved_config()
+        diff = {k: (state["config"].get(k), mine[k]) for k in _STRUCTURAL
+                if state["config"].get(k) != mine[k]}
         if diff:
             raise CheckpointError(
                 f"checkpoint does not match this agent (checkpoint vs agent: {diff}); build the "

@@ -29,11 +29,9 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from csar_torchrl.consensus import ConsensusHook
+from csar_torchrl.consensus import ConsensusHook, MixSchedule
 
 __all__ = ["CSARLoop", "derive_seed"]
-
-CONSENSUS_ORDERS = ("cta", "atc")
 
 
 def derive_seed(seed: int, *keys: int) -> int:
@@ -61,7 +59,9 @@ class CSARLoop:
         mixer: a ``ConsensusMixer`` over ``[a.net for a in agents]`` (``None``: no consensus).
         order: ``"cta"`` (combine-then-adapt, the paper) or ``"atc"`` (adapt-then-combine).
         mix_every: mix at iterations 0, k, 2k, ... (``ConsensusHook``'s ``every``, one
-            definition: :class:`~csar_torchrl.consensus.MixSchedule`).
+            definition: :class:`~csar_torchrl.consensus.MixSchedule`). Both are checked by the
+            loop's :class:`~csar_torchrl.consensus.ConsensusHook`, which (with the mixer's
+            count of mixes) holds the mixing schedule's state; :meth:`state_dict` saves it.
         parallel_envs: step the envs in a thread pool (one thread per env).
         env_factories: one ``seed -> env`` callable per robot; with them
             ``reset(..., rebuild=True)`` rebuilds the envs from a derived seed (for envs whose
@@ -94,8 +94,6 @@ class CSARLoop:
         recover_from: tuple[type[BaseException], ...] = (),
         max_recoveries: int = 3,
     ) -> None:
-        if order not in CONSENSUS_ORDERS:
-            raise ValueError(f"order must be one of {CONSENSUS_ORDERS}, got {order!r}.")
         if len(envs) != len(names):
             raise ValueError(f"got {len(envs)} envs but {len(names)} names; give one name per env.")
         if len(set(names)) != len(names):
@@ -106,8 +104,6 @@ class CSARLoop:
                 f"agent_of_env={agent_of_env} must give, for each of the {len(envs)} envs, an "
                 f"index into the {len(agents)} agents."
             )
-        if mix_every < 1:
-            raise ValueError(f"mix_every must be >= 1, got {mix_every}.")
         if env_factories is not None and len(env_factories) != len(envs):
             raise ValueError(f"got {len(env_factories)} env_factories for {len(envs)} envs.")
         self.agents = list(agents)
@@ -122,14 +118,16 @@ class CSARLoop:
         self.names = list(names)
         self.agent_of_env = agent_of_env
         self.mixer = mixer
-        self.order = order
-        self.mix_every = int(mix_every)
         # the one definition of "when to mix" (iterations 0, k, 2k, ...) and of the CTA / ATC
-        # call points; it also refuses a CTA mix on stale gradients
+        # call points, the one owner (with the mixer) of the mixing counters; it also refuses
+        # a CTA mix on stale gradients. Without a mixer, order and every are still checked.
         self.consensus_hook = (None if mixer is None
-                               else ConsensusHook(mixer, order=order, every=self.mix_every))
+                               else ConsensusHook(mixer, order=order, every=mix_every))
+        if mixer is None:
+            MixSchedule(mix_every)
+            ConsensusHook.check_order(order)
+        self.order = order
         self.iteration = 0
-        self.num_mixes = 0
         self._obs: list[TensorDictBase | None] = [None] * len(self.envs)
         self._pool = ThreadPoolExecutor(len(self.envs)) if parallel_envs and len(envs) > 1 else None
 
@@ -215,7 +213,6 @@ class CSARLoop:
         if late_target:
             for agent in self.agents:
                 agent.update_target()
-        self.num_mixes += int(mix)
         self.iteration += 1
         out = {}
         pairs = zip(results, self.agent_of_env, strict=True)
@@ -231,18 +228,24 @@ class CSARLoop:
             }
         return out
 
+    @property
+    def num_mixes(self) -> int:
+        """Consensus mixes so far (the mixer's count; 0 without a mixer)."""
+        return 0 if self.consensus_hook is None else self.consensus_hook.num_mixes
+
     # ----------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
-        """Agents (nets, targets, optimizers, epsilon, counters) and loop counters.
+        """Agents (nets, targets, optimizers, epsilon, counters), loop counters and the mixing
+        schedule (the hook's iterations and the mixer's mixes: ``"consensus"``).
 
         Replays are saved separately (``agent.dump_replay``); env states are replayed by
         :meth:`reset` at the checkpoint step.
         """
         return {
             "iteration": self.iteration,
-            "num_mixes": self.num_mixes,
             "num_recoveries": self.num_recoveries,
             "agents": [agent.state_dict() for agent in self.agents],
+            "consensus": {} if self.consensus_hook is None else self.consensus_hook.state_dict(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -254,10 +257,12 @@ class CSARLoop:
         for agent, sd in zip(self.agents, state["agents"], strict=True):
             agent.load_state_dict(sd)
         self.iteration = int(state["iteration"])
-        self.num_mixes = int(state["num_mixes"])
-        if self.consensus_hook is not None:  # the mix schedule resumes in phase
-            self.consensus_hook.load_state_dict(
-                {"num_iterations": self.iteration, "num_mixes": self.num_mixes})
+        if self.consensus_hook is not None:  # the mix and topology schedules resume in phase
+            if "consensus" not in state:
+                raise ValueError(
+                    "checkpoint has no 'consensus' state (written by a csar_torchrl before the "
+                    "mixing schedule was saved with the loop); start a new run_dir.")
+            self.consensus_hook.load_state_dict(state["consensus"])
         self.num_recoveries = int(state.get("num_recoveries", 0))
 
     def close(self) -> None:

@@ -11,7 +11,7 @@
     logger.log(scalars, step)
     post_step ops                             (progress bar, level files, a log line); an op
                                               returning True stops the run here
-    at step % every == 0 (< total):           env resets, then an atomic checkpoint
+    at step % every == 0 (< total):           env resync, then an atomic checkpoint
 
 Ops are registered with :meth:`Runner.register_op` under one of :data:`DESTINATIONS` (the
 names follow TorchRL's ``Trainer.register_op``); each is called as ``op(step=, out=, runner=)``
@@ -37,7 +37,7 @@ from csar_torchrl.training.checkpoint import capture_rng_state, restore_rng_stat
 
 __all__ = [
     "DESTINATIONS",
-    "RESET_MODES",
+    "ENV_RESYNC_MODES",
     "Disagreement",
     "GroupRates",
     "ProgressBar",
@@ -48,7 +48,14 @@ __all__ = [
     "param_checksum",
 ]
 
-RESET_MODES = ("rebuild", "reseed", "none")
+#: ``checkpoint.env_resync``: how the envs are brought back to a replayable state at step 0
+#: and at every checkpoint boundary, so that a resumed run sees the envs an uninterrupted run
+#: sees. ``"rebuild"``: each env is built anew (its ``env_factories`` entry) with a seed derived
+#: from ``(seed, robot, step)`` and reset (exact resume); ``"reseed"``: only ``set_seed`` with
+#: that seed and a reset (exact where ``set_seed`` re-seeds every random source); ``"never"``:
+#: no resync at checkpoints (a physical robot; a resumed run goes on from a new scene, so it
+#: is approximate)
+ENV_RESYNC_MODES = ("rebuild", "reseed", "never")
 DESTINATIONS = ("pre_step", "step_log", "post_step")
 
 Op = Callable[..., Any]
@@ -90,10 +97,9 @@ class Runner:
             :class:`~csar_torchrl.experiments.run_logger.RunLogger`).
         checkpointer: a :class:`~csar_torchrl.experiments.run_checkpoint.RunCheckpointer`.
         total_steps: the last step.
-        every: checkpoint (and env reset) period in steps.
-        reset_envs: ``"rebuild"``, ``"reseed"`` or ``"none"`` (no resets; a physical robot).
+        every: checkpoint (and env resync) period in steps.
+        env_resync: one of :data:`ENV_RESYNC_MODES` (``"rebuild"``, ``"reseed"``, ``"never"``).
         seed: the run's seed (the env reset seeds derive from it).
-        mixer: the consensus mixer whose state goes into checkpoints (``None``: no mixing).
         extra_state: returns entries added to every checkpoint (e.g. levels reached).
         on_checkpoint: called with the step after each checkpoint is written.
 
@@ -120,21 +126,20 @@ class Runner:
         checkpointer: Any,
         total_steps: int,
         every: int,
-        reset_envs: str,
+        env_resync: str,
         seed: int,
-        mixer: Any | None = None,
         extra_state: Callable[[], Mapping[str, Any]] | None = None,
         on_checkpoint: Callable[[int], None] | None = None,
     ) -> None:
-        if reset_envs not in RESET_MODES:
-            raise ValueError(
-                f"checkpoint.reset_envs must be one of {RESET_MODES}, got {reset_envs!r}.")
+        if env_resync not in ENV_RESYNC_MODES:
+            raise ValueError(f"checkpoint.env_resync must be one of {ENV_RESYNC_MODES}, got "
+                             f"{env_resync!r}.")
         if int(every) < 1:
             raise ValueError(f"checkpoint.every must be >= 1, got {every}.")
         self.loop, self.agents, self.tracker = loop, list(agents), tracker
-        self.logger, self.checkpointer, self.mixer = logger, checkpointer, mixer
+        self.logger, self.checkpointer = logger, checkpointer
         self.total_steps, self.every = int(total_steps), int(every)
-        self.reset_envs, self.seed = reset_envs, int(seed)
+        self.env_resync, self.seed = env_resync, int(seed)
         self.extra_state, self.on_checkpoint = extra_state, on_checkpoint
         self.ops: dict[str, list[Op]] = {d: [] for d in DESTINATIONS}
         self.step = 0
@@ -150,11 +155,10 @@ class Runner:
         self.ops[dest].append(op)
 
     def restore(self, state: Mapping[str, Any]) -> Any:
-        """Loads a checkpoint's loop / tracker / mixer state; returns its RNG state."""
+        """Loads a checkpoint's loop state (its mixing schedule included) and tracker state;
+        returns its RNG state."""
         self.loop.load_state_dict(state["loop"])
         self.tracker.load_state_dict(state["tracker"])
-        if self.mixer is not None:
-            self.mixer.load_state_dict(state["mixer"])
         # checkpoints from before the curves were kept: the curves start NaN-padded
         self.curves = {n: {k: list(v) for k, v in c.items()}
                        for n, c in state.get("curves", {}).items()}
@@ -170,11 +174,10 @@ class Runner:
                 seq.append(float(o[key]))
 
     def _checkpoint(self, step: int) -> None:
-        if self.reset_envs != "none":  # replayable env state at the boundary (module doc)
-            self.loop.reset(self.seed, key=step, rebuild=self.reset_envs == "rebuild")
+        if self.env_resync != "never":  # replayable env state at the boundary (module doc)
+            self.loop.reset(self.seed, key=step, rebuild=self.env_resync == "rebuild")
         self.checkpointer.save(step, {
             "loop": self.loop.state_dict(), "tracker": self.tracker.state_dict(),
-            "mixer": self.mixer.state_dict() if self.mixer is not None else {},
             "curves": self.curves, "iteration_time_s": self.iteration_time_s,
             **dict(self.extra_state() if self.extra_state is not None else {}),
             "rng": capture_rng_state()}, self.agents)

@@ -77,11 +77,11 @@ def test_agent_trains_on_augmented_batches():
     from torchrl.data import Categorical
 
     from csar_torchrl.modules import SuctionNet
-    from csar_torchrl.training import PixelDQNAgent
+    from csar_torchrl.training import AgentConfig, PixelDQNAgent
 
     torch.manual_seed(0)
     agent = PixelDQNAgent(SuctionNet("lite", heightmap_size=16), action_spec=Categorical(256),
-                          batch_size=4, augment=True, precision="fp32")
+                          config=AgentConfig(batch_size=4, augment=True, precision="fp32"))
     obs = dict(color_heightmap=torch.zeros(3, 16, 16, dtype=torch.uint8),
                depth_heightmap=torch.rand(1, 16, 16))
     for _ in range(6):
@@ -91,10 +91,10 @@ def test_agent_trains_on_augmented_batches():
         agent.add(td)
         out = agent.train_step()
     assert np.isfinite(out["loss"])
-    assert agent.config["augment"] is True
+    assert agent.config.augment is True
     with pytest.raises(ValueError, match="square heightmap"):
         PixelDQNAgent(SuctionNet("lite", heightmap_size=16), action_spec=Categorical(250),
-                      augment=True)
+                      config=AgentConfig(augment=True))
 
 
 def test_reward_map_moves_with_the_heightmap_and_keeps_the_executed_picks_reward():

@@ -52,7 +52,15 @@ def test_porous_cell_option_is_valid_and_reaches_both_cells():
     ("pretrain.levels=[0.3,2]", "pretrain.levels=[0.3, 2]: item 1 (2) must be a finite number"),
     ("+chekpoint.every=5", "chekpoint: unknown key; did you mean checkpoint?"),
     ("+checkpoint.evry=5", "checkpoint.evry: unknown key; did you mean every?"),
-    ("+agent.learning_rate=1e-3", "agent.learning_rate: unknown key (PixelDQNAgent takes"),
+    ("+agent.learning_rate=1e-3", "agent.learning_rate: unknown key (AgentConfig takes"),
+    ("+agent.batch_sise=4", "agent.batch_sise: unknown key (AgentConfig takes act_in_eval_mode"),
+    ("+agent.batch_sise=4", "weight_decay); did you mean batch_size?"),
+    ("+agent.device=gpu0", "agent.device='gpu0': must be a torch device (cpu, cuda"),
+    ("checkpoint.env_resync=none", "checkpoint.env_resync='none': must be one of rebuild, "
+                                   "reseed, never"),
+    ("~checkpoint.env_resync +checkpoint.reset_envs=rebuild",
+     "checkpoint.reset_envs: unknown key; renamed checkpoint.env_resync (rebuild | reseed | "
+     "never; 'none' is now 'never')"),
     ("+env.sim.num_object=3", "env.sim.num_object: unknown key (SimUR5Env takes"),
     ("strategy=shared_replay num_sim=0", "strategy shared_replay needs num_sim >= 1"),
     ("env.sim.object_set=mixd", "env.sim.object_set='mixd': must be one of cubes, cylinders"),

@@ -154,6 +154,18 @@ def test_resume_accepts_an_option_added_since_at_the_value_that_changes_nothing(
         write_run_config(tmp_path, {**grown, "net": {"refine_width": 16}}, resume=True)
 
 
+def test_a_run_saved_with_a_renamed_key_is_refused_naming_the_new_key(tmp_path):
+    """No silent translation: ``checkpoint.reset_envs`` (before ``checkpoint.env_resync``)."""
+    old = {"seed": 0, "checkpoint": {"every": 50, "reset_envs": "none"}, "resume": False}
+    write_run_config(tmp_path, old)
+    new = {**old, "checkpoint": {"every": 50, "env_resync": "never"}, "resume": True}
+    with pytest.raises(ConfigChangedError) as err:
+        write_run_config(tmp_path, new, resume=True)
+    assert ("checkpoint.reset_envs='none', a key renamed since the run was written: it is now "
+            "checkpoint.env_resync (rebuild | reseed | never; 'none' is now 'never')"
+            ) in str(err.value)
+
+
 def test_hydra_run_dir_is_honoured(tmp_path):
     """``hydra.run.dir=...`` (no run_dir) puts the run's files there, not under runs/."""
     env = {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}

@@ -15,6 +15,7 @@ from csar_torchrl.experiments import RunCheckpointer
 from csar_torchrl.experiments.run_checkpoint import MANIFEST, CheckpointFallbackWarning
 from csar_torchrl.modules import SuctionNet
 from csar_torchrl.training import (
+    AgentConfig,
     CheckpointError,
     PixelDQNAgent,
     file_digests,
@@ -31,8 +32,8 @@ H = 8
 def _agent(env):
     torch.manual_seed(0)
     net = SuctionNet("lite", heightmap_size=H, lite_width=4, lite_stride=2)
-    return PixelDQNAgent(net, action_spec=env.action_spec, batch_size=2, replay_capacity=16,
-                         annealing_num_steps=5)
+    return PixelDQNAgent(net, action_spec=env.action_spec, config=AgentConfig(
+        batch_size=2, replay_capacity=16, annealing_num_steps=5))
 
 
 def _play(agent, env, n):

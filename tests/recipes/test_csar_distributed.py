@@ -28,7 +28,7 @@ from csar_torchrl.experiments import RunCheckpointer
 from csar_torchrl.experiments.distributed_run import EXIT_PEER_FAILURE, rank_names
 from csar_torchrl.experiments.launch import LAUNCHED_ENV, launch
 from csar_torchrl.modules import SuctionNet
-from csar_torchrl.training import PixelDQNAgent, load_checkpoint
+from csar_torchrl.training import AgentConfig, PixelDQNAgent, load_checkpoint
 from tests._launch import REPO, child_env, free_port
 from tests.recipes.faults import fault_args
 
@@ -134,7 +134,7 @@ def test_smoke_run_writes_per_rank_checkpoints_and_logs(smoke_run):
             "step_000005", "step_000010"]
         state = load_checkpoint(ck.latest() / "state.pt")
         assert state["step"] == 10 and len(state["loop"]["agents"]) == 1
-        assert state["loop"]["num_mixes"] == 10
+        assert state["loop"]["consensus"]["mixer"]["num_mixes"] == 10
         assert load_checkpoint(rd / "final.pt")["name"] == name
         mine = json.loads((rd / "metrics.json").read_text())
         assert mine["robot"] == name
@@ -216,7 +216,8 @@ def test_dead_or_hung_peer_stops_the_others_within_timeout(tmp_path, mode, timeo
         ck = RunCheckpointer(run / f"rank{r}" / "checkpoints")
         assert ck.latest_step() == 5
         agent = PixelDQNAgent(SuctionNet("lite", heightmap_size=32),
-                              action_spec=Categorical(32 * 32), replay_capacity=50, batch_size=2)
+                              action_spec=Categorical(32 * 32),
+                              config=AgentConfig(replay_capacity=50, batch_size=2))
         state = ck.load([agent])
         agent.load_state_dict(state["loop"]["agents"][0])
         assert state["step"] == 5 and len(agent.replay_buffer) == 5

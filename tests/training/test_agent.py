@@ -8,7 +8,7 @@ import torch
 from torchrl.envs.utils import step_mdp
 
 from csar_torchrl.modules import SuctionNet
-from csar_torchrl.training import PixelDQNAgent
+from csar_torchrl.training import AgentConfig, PixelDQNAgent
 from tests.fake_backend import fake_suction_env
 
 H = 16
@@ -17,7 +17,7 @@ H = 16
 def _agent(env, *, width=4, **kw):
     net = SuctionNet("lite", heightmap_size=H, lite_width=width, lite_stride=2)
     kw.setdefault("batch_size", 4)
-    return PixelDQNAgent(net, action_spec=env.action_spec, **kw)
+    return PixelDQNAgent(net, action_spec=env.action_spec, config=AgentConfig(**kw))
 
 
 def _play(agent, env, td, steps, log=None):
@@ -141,7 +141,7 @@ def test_action_mask_is_respected():
 
 def test_bad_arguments_are_explained():
     env = fake_suction_env(H)
-    with pytest.raises(ValueError, match="'sgd' or 'adam'"):
+    with pytest.raises(ValueError, match="optimizer='rmsprop': must be one of sgd, adam"):
         _agent(env, optimizer="rmsprop")
     with pytest.raises(ValueError, match="batch_size"):
         _agent(env, batch_size=-1)
@@ -208,7 +208,7 @@ def test_averaged_network_is_the_ema_of_the_final_parameters():
 
 @pytest.mark.parametrize("decay", [1.0, -0.1, float("nan"), float("inf")])
 def test_bad_average_decay_is_refused(decay):
-    with pytest.raises(ValueError, match="average_decay must be in"):
+    with pytest.raises(ValueError, match="average_decay=.*: must be >= 0 and < 1"):
         _agent(fake_suction_env(H), average_decay=decay)
 
 
@@ -348,7 +348,7 @@ def test_a_refinement_grows_on_a_start_pretrained_without_one():
         _play(start, env, td, 3)
         state = {"net": start.net.state_dict(), "loss": start.loss_module.state_dict()}
         net = SuctionNet("lite", heightmap_size=H, lite_width=4, lite_stride=2, refine_width=4)
-        grown = PixelDQNAgent(net, action_spec=env.action_spec, batch_size=4)
+        grown = PixelDQNAgent(net, action_spec=env.action_spec, config=AgentConfig(batch_size=4))
         load_pretrained(grown, state)
         start.net.eval()
         grown.net.eval()

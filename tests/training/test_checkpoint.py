@@ -9,6 +9,7 @@ from torchrl.envs.utils import step_mdp
 
 from csar_torchrl.modules import SuctionNet
 from csar_torchrl.training import (
+    AgentConfig,
     CheckpointError,
     PixelDQNAgent,
     capture_rng_state,
@@ -26,8 +27,8 @@ H = 16
 def _agent(env, size=H, **kw):
     torch.manual_seed(0)
     net = SuctionNet("lite", heightmap_size=size, lite_width=4, lite_stride=2)
-    return PixelDQNAgent(net, action_spec=env.action_spec, batch_size=3,
-                         target_update_interval=2, annealing_num_steps=5, **kw)
+    return PixelDQNAgent(net, action_spec=env.action_spec, config=AgentConfig(
+        batch_size=3, target_update_interval=2, annealing_num_steps=5, **kw))
 
 
 def _seed(seed):

@@ -8,6 +8,7 @@ import torch
 from csar_torchrl.consensus import ConsensusMixer
 from csar_torchrl.modules import SuctionNet
 from csar_torchrl.training import (
+    AgentConfig,
     CSARLoop,
     PixelDQNAgent,
     SuccessTracker,
@@ -25,8 +26,8 @@ def _agents(m, momentum=0.0, lr=0.05):
     torch.manual_seed(0)
     return [
         PixelDQNAgent(SuctionNet("lite", heightmap_size=H, lite_width=4),
-                      action_spec=fake_suction_env(H).action_spec, lr=lr, momentum=momentum,
-                      batch_size=2, replay_capacity=50)
+                      action_spec=fake_suction_env(H).action_spec, config=AgentConfig(
+                          lr=lr, momentum=momentum, batch_size=2, replay_capacity=50))
         for _ in range(m)
     ]
 
@@ -183,9 +184,9 @@ def test_target_copies_the_mixed_parameters(order):
     torch.manual_seed(0)
     agents = [
         PixelDQNAgent(SuctionNet("lite", heightmap_size=H, lite_width=4),
-                      action_spec=fake_suction_env(H).action_spec, lr=0.05, momentum=0.0,
-                      batch_size=2, replay_capacity=50, target_update_interval=1,
-                      average_decay=0.9)
+                      action_spec=fake_suction_env(H).action_spec, config=AgentConfig(
+                          lr=0.05, momentum=0.0, batch_size=2, replay_capacity=50,
+                          target_update_interval=1, average_decay=0.9))
         for _ in range(3)
     ]
     with torch.no_grad():

@@ -24,7 +24,13 @@ from csar_torchrl.experiments.frozen_eval import (
 )
 from csar_torchrl.experiments.studies import compose_csar_config
 from csar_torchrl.modules import DepthHeuristicPolicy, SealFilter, SuctionNet
-from csar_torchrl.training import PixelDQNAgent, derive_seed, load_checkpoint, save_checkpoint
+from csar_torchrl.training import (
+    AgentConfig,
+    PixelDQNAgent,
+    derive_seed,
+    load_checkpoint,
+    save_checkpoint,
+)
 from csar_torchrl.training.evaluate import (
     HELDOUT_SEED_BASE,
     GroundTruthOracle,
@@ -243,16 +249,16 @@ def test_real_agent_overrides_reach_the_real_robots_agent_alone(tmp_path):
     train(cfg, strategy="sim_and_real", run_dir=tmp_path / "run", total_steps=1, seed=0,
           eval_hook=Hook())
     assert set(seen) == {"sim0", "real"}
-    assert seen["sim0"].config["explore_local_fraction"] == 1.0
-    assert seen["real"].config["explore_local_fraction"] == 0.0
-    assert seen["real"].config["eps_end"] == 0.2 and seen["sim0"].config["eps_end"] == 0.1
+    assert seen["sim0"].config.explore_local_fraction == 1.0
+    assert seen["real"].config.explore_local_fraction == 0.0
+    assert seen["real"].config.eps_end == 0.2 and seen["sim0"].config.eps_end == 0.1
     # the one agent of sim_to_real is the real robot's; shared_replay's is shared with sims
     for strategy, real_own in (("sim_to_real", True), ("shared_replay", False)):
         seen.clear()
         train(cfg, strategy=strategy, run_dir=tmp_path / strategy, total_steps=1, seed=0,
               eval_hook=Hook())
         assert len({id(a) for a in seen.values()}) == 1
-        assert (seen["real"].config["eps_end"] == 0.2) is real_own
+        assert (seen["real"].config.eps_end == 0.2) is real_own
 
 
 def test_policy_module_is_put_in_eval_mode_and_restored():
@@ -359,7 +365,7 @@ def test_load_policy_deploys_the_averaged_network_where_the_run_kept_one(tmp_pat
 
     torch.manual_seed(2)
     agent = PixelDQNAgent(instantiate(cfg.net), action_spec=SimUR5Env(**SIM32).action_spec,
-                          average_decay=0.5)
+                          config=AgentConfig(average_decay=0.5))
     agent.averaged_net.update_parameters(agent.net)
     with torch.no_grad():  # the last weights move away from the average
         for p in agent.net.parameters():
@@ -541,7 +547,7 @@ def test_a_pretrained_start_is_also_the_averaged_net_until_its_first_update():
     donor = PixelDQNAgent(SuctionNet("lite", heightmap_size=32), action_spec=env.action_spec)
     torch.manual_seed(1)
     agent = PixelDQNAgent(SuctionNet("lite", heightmap_size=32), action_spec=env.action_spec,
-                          average_decay=0.9)
+                          config=AgentConfig(average_decay=0.9))
     load_pretrained(agent, donor.state_dict())
     avg = agent.averaged_net.module.state_dict()
     assert all(torch.equal(avg[k], v) for k, v in donor.net.state_dict().items())

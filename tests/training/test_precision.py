@@ -12,7 +12,7 @@ from torchrl.envs.utils import step_mdp
 from csar_torchrl.consensus import ConsensusMixer, Topology
 from csar_torchrl.modules import InferenceCopy, SuctionNet, bf16_support, resolve_precision
 from csar_torchrl.modules import precision as precision_mod
-from csar_torchrl.training import PixelDQNAgent
+from csar_torchrl.training import AgentConfig, PixelDQNAgent
 from csar_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
 from tests.fake_backend import fake_suction_env
 
@@ -22,7 +22,8 @@ H = 32
 def _agent(env, precision, **kw):
     net = SuctionNet("lite", heightmap_size=H, lite_width=4, lite_stride=2)
     kw.setdefault("batch_size", 4)
-    return PixelDQNAgent(net, action_spec=env.action_spec, precision=precision, **kw)
+    return PixelDQNAgent(net, action_spec=env.action_spec,
+                         config=AgentConfig(precision=precision, **kw))
 
 
 def _play(agent, env, td, steps):
@@ -213,7 +214,7 @@ def test_auto_on_cuda_checks_native_bf16(monkeypatch, capability, native):
 
 
 def test_bad_precision_is_explained():
-    with pytest.raises(ValueError, match="precision must be one of"):
+    with pytest.raises(ValueError, match="precision=.fp16.: must be one of fp32, bf16, auto"):
         _agent(fake_suction_env(H), "fp16")
 
 
@@ -241,7 +242,7 @@ def test_config_key_agent_precision_reaches_the_agents(monkeypatch):
     cfg.net.heightmap_size = H
     cfg.agent.precision = "bf16"
     (agent,) = build_agents(cfg, fake_suction_env(H).action_spec, 1)
-    assert agent.precision == "bf16" and agent.config["precision"] == "bf16"
+    assert agent.precision == "bf16" and agent.config.precision == "bf16"
     # pre-training caches: an fp32 run keeps the key it had before agent.precision existed
     monkeypatch.setattr(precision_mod, "_cpu_flags", lambda: set())
     old = OmegaConf.merge(cfg, {"agent": {"precision": "fp32"}})

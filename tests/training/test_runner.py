@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import pytest
 
+from csar_torchrl.consensus import ConsensusMixer, Topology, TopologySchedule
 from csar_torchrl.experiments import RunCheckpointer
 from csar_torchrl.experiments.run_logger import RunLogger
 from csar_torchrl.training import load_checkpoint
+from csar_torchrl.training.csar import CSARLoop
 from csar_torchrl.training.metrics import SuccessTracker
 from csar_torchrl.training.runner import Runner, instantiate_callbacks
+from tests.consensus.test_schedule import FakeAgent, FakeEnv
 
 
 class _Loop:
@@ -47,11 +50,11 @@ class Recorder:
         return self.stop_at is not None and step >= self.stop_at
 
 
-def _runner(tmp_path, loop, total=7, every=3, reset_envs="rebuild"):
+def _runner(tmp_path, loop, total=7, every=3, env_resync="rebuild"):
     return Runner(loop, agents=[], tracker=SuccessTracker(["sim0"], window=2),
                   logger=RunLogger(tmp_path, backend="csv"),
                   checkpointer=RunCheckpointer(tmp_path / "checkpoints", keep=5),
-                  total_steps=total, every=every, reset_envs=reset_envs, seed=0,
+                  total_steps=total, every=every, env_resync=env_resync, seed=0,
                   extra_state=lambda: {"levels_reached": {"0.50": 2}})
 
 
@@ -116,5 +119,51 @@ def test_callbacks_from_config(tmp_path):
     runner = _runner(tmp_path, _Loop())
     with pytest.raises(ValueError, match="unknown destination"):
         runner.register_op("after", op)
-    with pytest.raises(ValueError, match="reset_envs must be one of"):
-        _runner(tmp_path, _Loop(), reset_envs="sometimes")
+    with pytest.raises(ValueError, match="checkpoint.env_resync must be one of"):
+        _runner(tmp_path, _Loop(), env_resync="sometimes")
+    with pytest.raises(ValueError, match="env_resync must be one of .*'never'"):
+        _runner(tmp_path, _Loop(), env_resync="none")  # the old name of "never"
+
+
+class _MixLog(ConsensusMixer):
+    """A real mixer recording ``(loop iteration, topology)`` at every mix."""
+
+    def __init__(self, nets, loop_ref):
+        # the topology changes with the mix count: a resume out of phase mixes on another graph
+        super().__init__(nets, TopologySchedule([Topology.ring(3), Topology.line(3)]))
+        self.loop_ref, self.log = loop_ref, []
+
+    def mix(self, *args, **kwargs):
+        graph = "ring" if self.topology_at() == Topology.ring(3) else "line"
+        self.log.append((self.loop_ref[0].iteration, graph))
+        super().mix(*args, **kwargs)
+
+
+def _mixing_runner(tmp_path, total):
+    ref = []
+    agents = [FakeAgent(s) for s in range(3)]
+    mixer = _MixLog([a.net for a in agents], ref)
+    loop = CSARLoop(agents, envs=[FakeEnv() for _ in agents], names=["sim0", "sim1", "sim2"],
+                    mixer=mixer, order="atc", mix_every=3)
+    ref.append(loop)
+    runner = Runner(loop, agents=[], tracker=SuccessTracker(loop.names, window=2),
+                    logger=RunLogger(tmp_path, backend="csv"),
+                    checkpointer=RunCheckpointer(tmp_path / "checkpoints", keep=5),
+                    total_steps=total, every=4, env_resync="reseed", seed=0)
+    return runner, mixer
+
+
+def test_a_resumed_run_mixes_at_the_same_steps_on_the_same_graphs(tmp_path):
+    """The mixing schedule has one owner (the loop's hook and its mixer's count), saved with
+    the loop: a run resumed from its step-8 checkpoint mixes where the uninterrupted one does,
+    on the topology the mix count selects, and ends with the same counts."""
+    whole, whole_mixer = _mixing_runner(tmp_path / "a", 11)
+    whole.run()
+    assert [t for t, _ in whole_mixer.log] == [0, 3, 6, 9]  # iterations 0, k, 2k, ...
+    state = RunCheckpointer(tmp_path / "a" / "checkpoints").load([])
+    assert state["step"] == 8 and "mixer" not in state  # one path: inside the loop's state
+    resumed, resumed_mixer = _mixing_runner(tmp_path / "b", 11)
+    resumed.run(8, rng_state=resumed.restore(state))
+    assert resumed_mixer.log == whole_mixer.log[3:] == [(9, "line")]
+    assert resumed.loop.num_mixes == whole.loop.num_mixes == resumed_mixer.num_mixes == 4
+    assert resumed.loop.consensus_hook.num_iterations == whole.loop.consensus_hook.num_iterations

@@ -2,7 +2,8 @@
 speeds, the scene reset and the protective-stop recovery.
 
 Each group is a frozen dataclass validated at construction, so a bad value fails before the
-robot moves. :class:`~csar_torchrl.envs.real.hardware_backend.HardwareBackend` and
+robot moves; its fields' ``metadata`` (:mod:`csar_torchrl.schema`) give the recipe validator the
+same ranges and choices. :class:`~csar_torchrl.envs.real.hardware_backend.HardwareBackend` and
 :class:`~csar_torchrl.envs.real.real_env.RealUR5Env` take them as ``objects=``, ``pick=``,
 ``motion=``, ``reset=`` and ``recovery=`` (a dict of the fields works too, as a hydra config
 gives it).
@@ -26,6 +27,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TypeVar
 
+from csar_torchrl.schema import option
+
 __all__ = ["CellObjects", "MotionOptions", "PickOptions", "RecoveryOptions", "ResetOptions",
            "REAL_CUBE_SIZE", "RESET_MODES", "as_options"]
 
@@ -35,6 +38,8 @@ REAL_CUBE_SIZE = 0.065
 RESET_MODES = ("robot", "operator", "none")
 
 _T = TypeVar("_T")
+#: field metadata (:mod:`csar_torchrl.schema`, read by the recipe validator): a number > 0
+_POSITIVE = {"range": (0, None), "lo_open": True}
 
 
 def as_options(cls: type[_T], value: _T | Mapping | None) -> _T:
@@ -104,10 +109,10 @@ class PickOptions:
         grip_timeout: seconds for the gripper to seal.
     """
 
-    approach_height: float = 0.10
-    press_depth: float = 0.012
-    lift_height: float = 0.15
-    grip_timeout: float = 1.0
+    approach_height: float = option(0.10, **_POSITIVE, doc="metres")
+    press_depth: float = option(0.012, **_POSITIVE, doc="metres")
+    lift_height: float = option(0.15, **_POSITIVE, doc="metres")
+    grip_timeout: float = option(1.0, **_POSITIVE, doc="seconds")
 
     def __post_init__(self):
         _positive("PickOptions", approach_height=self.approach_height,
@@ -124,9 +129,9 @@ class MotionOptions:
         descent_speed: m/s of the moves down to (and the retreat up from) a surface.
     """
 
-    travel_speed: float = 0.5
-    travel_acceleration: float = 1.2
-    descent_speed: float = 0.1
+    travel_speed: float = option(0.5, **_POSITIVE, doc="m/s of every travel move")
+    travel_acceleration: float = option(1.2, **_POSITIVE, doc="m/s^2 of every move")
+    descent_speed: float = option(0.1, **_POSITIVE, doc="m/s down to a surface")
 
     def __post_init__(self):
         _positive("MotionOptions", travel_speed=self.travel_speed,
@@ -159,11 +164,11 @@ class ResetOptions:
             (a seal can fail once: a leak, dust).
     """
 
-    mode: str = "robot"
+    mode: str = option("robot", choices=RESET_MODES)
     operator_prompt: Callable[[str], object] | None = None
-    placement_margin: float = 0.01
-    free_spot_samples: int = 200
-    bin_pick_attempts: int = 3
+    placement_margin: float = option(0.01, range=(0, None), doc="metres")
+    free_spot_samples: int = option(200, range=(1, 100_000))
+    bin_pick_attempts: int = option(3, range=(1, 100))
 
     def __post_init__(self):
         if self.mode not in RESET_MODES:
@@ -191,8 +196,8 @@ class RecoveryOptions:
         timeout: seconds each unlock may take.
     """
 
-    max_attempts: int = 3
-    timeout: float = 30.0
+    max_attempts: int = option(3, range=(1, 100))
+    timeout: float = option(30.0, **_POSITIVE, doc="seconds")
 
     def __post_init__(self):
         if int(self.max_attempts) < 1:

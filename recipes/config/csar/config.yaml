@@ -103,7 +103,7 @@ metrics:
 checkpoint:
   every: 50               # checkpoint (and deterministic env reset) every 50 steps
   keep: 2
-  reset_envs: rebuild     # at checkpoints: rebuild (exact resume) | reseed | none (physical robot)
+  env_resync: rebuild     # at checkpoints: rebuild (exact resume) | reseed | never (physical robot)
   clean_on_finish: false  # delete checkpoints/ once the run has finished
 
 frozen_eval:              # frozen greedy eval on held-out scenes (docs/evaluation.md)

@@ -104,7 +104,7 @@ metrics:
 checkpoint:
   every: 50               # every rank checkpoints (and resets its env) at the same steps
   keep: 2                 # >= 2 (ranks may be one checkpoint apart after a crash)
-  reset_envs: rebuild     # rebuild | reseed | none (physical robot)
+  env_resync: rebuild     # rebuild | reseed | never (physical robot)
 
 logger:
   backend: csv            # csv | tensorboard | wandb | none (each rank: <run>/rank<r>/logs)
