@@ -512,12 +512,12 @@ class FrozenEvalHook:
         return out
 
     def _null_band(self, agent: Any, window: int) -> tuple[np.ndarray, np.ndarray] | None:
-        cfg = getattr(agent, "config", None) or {}
-        if "eps_init" not in cfg:
+        cfg = getattr(agent, "config", None)  # an AgentConfig
+        if getattr(cfg, "eps_init", None) is None:
             return None
         lo, _, hi = perfect_policy_band(
-            total_steps=self.total_steps, window=window, eps_init=cfg["eps_init"],
-            eps_end=cfg["eps_end"], annealing_num_steps=cfg["annealing_num_steps"],
+            total_steps=self.total_steps, window=window, eps_init=cfg.eps_init,
+            eps_end=cfg.eps_end, annealing_num_steps=cfg.annealing_num_steps,
             random_success=NULL_RANDOM_SUCCESS)
         return lo, hi
 
