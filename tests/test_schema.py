@@ -18,7 +18,14 @@ from csar_torchrl.envs.real.backend_options import (
     ResetOptions,
 )
 from csar_torchrl.experiments.config_rules import Int, Kwargs, rules_of
-from csar_torchrl.experiments.run_config import CSARConfig, ExampleConfig
+from csar_torchrl.experiments.run_config import (
+    CartpoleConfig,
+    CSARConfig,
+    DistributedConfig,
+    ExampleConfig,
+    NovelObjectsConfig,
+    PretrainSimConfig,
+)
 from csar_torchrl.modules import SuctionNet
 from csar_torchrl.modules.net_config import NetConfig
 from csar_torchrl.schema import REQUIRED, check_fields
@@ -70,7 +77,8 @@ def test_an_agent_config_out_of_range_fails_naming_the_field(bad, message):
     assert message in str(err.value)
 
 
-@pytest.mark.parametrize("schema", [AgentConfig, CSARConfig, ExampleConfig])
+@pytest.mark.parametrize("schema", [AgentConfig, CSARConfig, DistributedConfig, ExampleConfig,
+                                    PretrainSimConfig, NovelObjectsConfig, CartpoleConfig])
 def test_every_size_count_and_period_has_an_upper_bound(schema):
     """An integer field is a size, count, period or seed: it needs its upper bound."""
     def ints(key, rule):

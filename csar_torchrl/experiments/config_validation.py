@@ -42,46 +42,33 @@ from typing import Any
 import torch
 from omegaconf import DictConfig
 
-from csar_torchrl.envs.env_config import SimEnvConfig
 from csar_torchrl.envs.objects import OBJECT_SETS, SHAPE_KINDS, parse_object_set
 from csar_torchrl.envs.real import RealUR5Env
 from csar_torchrl.envs.real.real_env import _MOVED
 from csar_torchrl.experiments.config_rules import (
-    Bool,
-    Choice,
     ConfigError,
-    Float,
     Int,
-    Kwargs,
-    ListOf,
     Rule,
-    Str,
     _is_number,
     _kind,
     rules_of,
     validate_config,
 )
 from csar_torchrl.experiments.run_config import (
-    MAX_NUM_SIM,
-    MAX_THREADS,
+    CartpoleConfig,
     CheckpointConfig,
     ConsensusConfig,
     CSARConfig,
-    DistConfig,
+    DistributedConfig,
     ExampleConfig,
-    LaunchConfig,
+    NovelObjectsConfig,
+    PretrainSimConfig,
 )
-from csar_torchrl.modules import SuctionNet, min_heightmap_size
-from csar_torchrl.modules.net_config import NetConfig
-from csar_torchrl.schema import MAX_STEPS, SEED_MAX
-from csar_torchrl.training.agent_config import (
-    AgentConfig,
-)
+from csar_torchrl.modules import min_heightmap_size
+from csar_torchrl.training.agent_config import AgentConfig
 
 __all__ = ["EXAMPLE_SCHEMAS", "SCHEMAS", "ConfigError", "validate_recipe_config"]
 
-#: greedy picks per object set and seed (novel_objects)
-MAX_EVAL_PICKS = 100_000
 #: bytes of every agent's replay storage (``storage: tensor``, RAM), estimated as
 #: ``agents x replay_capacity x REPLAY_BYTES_PER_PIXEL x heightmap_size**2``; a quarter of a
 #: 128 GiB machine
@@ -90,21 +77,9 @@ MAX_REPLAY_BYTES = 32 * 2**30
 #: the action mask and a reward map (float32): ~10 B measured at 32x32 and 64x64, 14 B with
 #: ``reward_map``
 REPLAY_BYTES_PER_PIXEL = 14
-#: CartPole (consensus_cartpole): frames per agent, replay size and batch
-MAX_FRAMES = 100_000_000
-MAX_CARTPOLE_BATCH = 65_536
 #: keys renamed in a recipe config: old dotted key -> what to write now
 RENAMED = {"checkpoint.reset_envs": "renamed checkpoint.env_resync (rebuild | reseed | never; "
                                     "'none' is now 'never')"}
-
-
-def _steps(lo: int = 1, *, null: bool = False, doc: str = "") -> Int:
-    """A step count or period in ``[lo, MAX_STEPS]``."""
-    return Int(lo, MAX_STEPS, null=null, doc=doc)
-
-
-def _seed(doc: str = "") -> Int:
-    return Int(0, SEED_MAX, doc=doc or "numpy's 32-bit seed range")
 
 
 class _ObjectSet(Rule):
@@ -163,7 +138,6 @@ class _HydraNode(Rule):
 #: the rules of the fields whose metadata names a ``kind`` (:mod:`csar_torchrl.schema`)
 KINDS: dict[str, Callable[..., Rule]] = {"object_set": _ObjectSet, "device": _Device,
                                          "hydra_node": _HydraNode}
-_FRACTION = dict(lo=0, hi=1, lo_open=True)
 _CAPACITY = AgentConfig().replay_capacity
 
 
@@ -183,66 +157,17 @@ def _csar_schema() -> dict[str, Any]:
     return s
 
 
-def _prefixed(prefix: str, schema: type) -> dict[str, Any]:
-    return {f"{prefix}.{k}": r for k, r in _rules(schema).items()}
-
-
 def _distributed_schema() -> dict[str, Any]:
     s = _csar_schema()
     for key in ("strategy", "num_sim", "parallel_envs", "progress", "overwrite",
                 "checkpoint.clean_on_finish", "resume_allow_changes"):
         s.pop(key)
     s.update({
-        "real_rank": Int(0, MAX_NUM_SIM, null=True), "real_host": Str(null=True),
-        "device": Str(), **_prefixed("launch", LaunchConfig), **_prefixed("dist", DistConfig),
-        "consensus.steps": _rules(ConsensusConfig)["steps"],
+        **_rules(DistributedConfig), "consensus.steps": _rules(ConsensusConfig)["steps"],
         "checkpoint.keep": Int(2, _rules(CheckpointConfig)["keep"].hi,
                                doc="distributed ranks may be one checkpoint apart"),
-        "log_every": _steps(),
     })
     return s
-
-
-def _pretrain_sim_schema() -> dict[str, Any]:
-    return {
-        "seed": _seed(), "device": Str(), "num_threads": Int(1, MAX_THREADS),
-        "run_dir": Str(null=True),
-        "resume": Bool(), "overwrite": Bool(),
-        "resume_allow_changes": ListOf(Str()),
-        "env": Kwargs(rules={**_rules(SimEnvConfig),
-                             "object_set": Choice("cubes", "cylinders", "novel", "unseen")},
-                      target="csar_torchrl.envs.SimUR5Env"),
-        "net": Kwargs(rules=_rules(NetConfig), target=SuctionNet),
-        "agent": Kwargs(_rules(AgentConfig), target=AgentConfig),
-        "train.max_steps": _steps(), "train.success_target": Float(**_FRACTION),
-        "train.success_window": _steps(), "train.checkpoint_every": _steps(),
-        "logger.backend": Choice("csv", "tensorboard"),
-    }
-
-
-def _cartpole_schema() -> dict[str, Any]:
-    consensus = _rules(ConsensusConfig)
-    return {
-        "seed": _seed(), "env.env_name": Str(), "agents.num_agents": Int(1, MAX_NUM_SIM),
-        "model.num_cells": ListOf(Int(1, 4096)),
-        "collector.frames_per_batch": Int(1, MAX_FRAMES),
-        "collector.total_frames": Int(1, MAX_FRAMES),
-        "collector.init_random_frames": Int(0, MAX_FRAMES), "collector.eps_start": Float(0, 1),
-        "collector.eps_end": Float(0, 1), "collector.annealing_frames": Int(1, MAX_FRAMES),
-        "buffer.buffer_size": Int(1, MAX_FRAMES),
-        "buffer.batch_size": Int(1, MAX_CARTPOLE_BATCH),
-        "optim.lr": Float(0, lo_open=True), "loss.gamma": Float(0, 1),
-        "loss.hard_update_freq": Int(1, MAX_FRAMES), "loss.num_updates": Int(1, 1_000),
-        "consensus.enabled": Bool(), "consensus.topology": Choice("complete", "ring", "star",
-                                                                 "line"),
-        **{f"consensus.{k}": consensus[k] for k in ("order", "every", "steps")},
-        "logger.log_interval": Int(1, MAX_FRAMES), "eval.num_episodes": Int(1, 10_000),
-    }
-
-
-def _study_common() -> dict[str, Any]:
-    return {"seeds": ListOf(_seed(), min_len=1), "csar_preset": Str(),
-            "csar_overrides": ListOf(Str()), "out_dir": Str()}
 
 
 def _csar_checks(cfg: Mapping[str, Any]) -> str | None:
@@ -361,7 +286,7 @@ def _one_agent_checks(env_key: str) -> Callable[[Mapping[str, Any]], str | None]
 
 
 class _Schemas(dict):
-    """Recipe name -> schema, each built on first use (its rules import the library's classes)."""
+    """Recipe name -> schema (dotted key -> rule), each built on first use."""
 
     def __init__(self, builders: Mapping[str, Callable[[], dict[str, Any]]]) -> None:
         super().__init__()
@@ -379,13 +304,9 @@ class _Schemas(dict):
 SCHEMAS = _Schemas({
     "csar": _csar_schema,
     "csar_distributed": _distributed_schema,
-    "pretrain_sim": _pretrain_sim_schema,
-    "novel_objects": lambda: {**_study_common(), "train_run": Str(null=True),
-                              "object_sets": ListOf(Str(), min_len=1), "object_set_key": Str(),
-                              "eval_env": Choice("real", "sim", "auto"),
-                              "num_picks": Int(1, MAX_EVAL_PICKS),
-                              "num_threads": Int(1, MAX_THREADS)},
-    "consensus_cartpole": _cartpole_schema,
+    "pretrain_sim": lambda: _rules(PretrainSimConfig),
+    "novel_objects": lambda: _rules(NovelObjectsConfig),
+    "consensus_cartpole": lambda: _rules(CartpoleConfig),
 })
 
 

@@ -6,7 +6,8 @@ schemas (:class:`~csar_torchrl.training.AgentConfig`, the envs'
 :class:`~csar_torchrl.modules.net_config.NetConfig`) and the application's, here
 (:class:`ConsensusConfig`, :class:`PretrainConfig`, :class:`MetricsConfig`,
 :class:`CheckpointConfig`, :class:`FrozenEvalConfig`, :class:`LoggerConfig`);
-:class:`DistConfig` and :class:`LaunchConfig` are the distributed recipe's own,
+:class:`DistributedConfig` holds the distributed recipe's own keys, :class:`PretrainSimConfig`,
+:class:`NovelObjectsConfig` and :class:`CartpoleConfig` are the other recipes',
 :class:`ExampleConfig` the sota-style examples' (``recipes/examples/``). The values are
 the recipe's yaml (fields default to :data:`~csar_torchrl.schema.REQUIRED`); the fields'
 types and ``metadata`` (:mod:`csar_torchrl.schema`) are the rules the recipe validator
@@ -21,7 +22,7 @@ Examples:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 from csar_torchrl.consensus import CONSENSUS_ORDERS
@@ -35,12 +36,17 @@ from csar_torchrl.training.evaluate import HELDOUT_SEED_BASE, HELDOUT_STREAM_SIZ
 from csar_torchrl.training.runner import ENV_RESYNC_MODES
 from csar_torchrl.training.strategies import STRATEGIES, TOPOLOGIES
 
-__all__ = ["BufferConfig", "CSARConfig", "CheckpointConfig", "CollectorConfig", "ConsensusConfig",
-           "DistConfig", "EVAL_OBJECT_SETS", "ExampleAgentsConfig", "ExampleConfig",
-           "ExampleLoggerConfig", "FrozenEvalConfig", "FrozenLevelConfig", "LaunchConfig",
-           "LoggerConfig", "LossConfig", "OptimConfig",
-           "MAX_CHECKPOINTS_KEPT", "MAX_CONSENSUS_STEPS", "MAX_EVAL_SCENES", "MAX_NUM_SIM",
-           "MAX_PICKS_PER_SCENE", "MAX_THREADS", "MetricsConfig", "PretrainConfig"]
+__all__ = [
+    "BufferConfig", "CSARConfig", "CartpoleCollectorConfig", "CartpoleConfig",
+    "CartpoleConsensusConfig", "CartpoleLossConfig", "CheckpointConfig", "CollectorConfig",
+    "ConsensusConfig", "DistConfig", "DistributedConfig", "EVAL_OBJECT_SETS",
+    "ExampleAgentsConfig", "ExampleConfig", "ExampleLoggerConfig", "FrozenEvalConfig",
+    "FrozenLevelConfig", "LaunchConfig", "LoggerConfig", "LossConfig", "MAX_CARTPOLE_BATCH",
+    "MAX_CHECKPOINTS_KEPT", "MAX_CONSENSUS_STEPS", "MAX_EVAL_PICKS", "MAX_EVAL_SCENES",
+    "MAX_FRAMES", "MAX_NUM_SIM", "MAX_PICKS_PER_SCENE", "MAX_THREADS", "MetricsConfig",
+    "NovelObjectsConfig", "OptimConfig", "PRETRAIN_SIM_OBJECT_SETS", "PretrainConfig",
+    "PretrainSimConfig", "PretrainSimEnvConfig", "PretrainSimLoggerConfig", "TrainConfig",
+]
 
 #: simulated agents: each is a PyBullet env, a net and a replay of its own (paper: up to 4)
 MAX_NUM_SIM = 64
@@ -220,6 +226,18 @@ class LaunchConfig:
                                doc="ranks started on 127.0.0.1 by this command")
 
 
+@dataclass
+class DistributedConfig:
+    """``recipes/config/csar_distributed/config.yaml``'s own keys; the others are
+    :class:`CSARConfig`'s (less the one-process ones, config_validation)."""
+
+    real_rank: int | None = option(R, range=(0, MAX_NUM_SIM))
+    real_host: str | None = option(R)
+    device: str = option(R)
+    log_every: int = steps_option(R)
+    launch: LaunchConfig = _section(LaunchConfig)
+    dist: DistConfig = _section(DistConfig)
+
 # ---------------------------------------------------------------------------- the examples
 # recipes/examples/<name>/config.yaml: TorchRL sota-style sections (collector, buffer, optim,
 # loss, logger) over the envs' and the net's schemas; ExampleConfig holds the keys of both
@@ -312,3 +330,161 @@ class ExampleConfig:
     logger: ExampleLoggerConfig = _section(ExampleLoggerConfig)
     agents: ExampleAgentsConfig = _section(ExampleAgentsConfig)
     consensus: ConsensusConfig = _section(ConsensusConfig)
+
+
+# ---------------------------------------------------------------------------- other recipes
+#: object sets the one-agent sim pre-training recipe trains on
+PRETRAIN_SIM_OBJECT_SETS = ("cubes", "cylinders", "novel", "unseen")
+#: greedy picks per object set and seed (novel_objects)
+MAX_EVAL_PICKS = 100_000
+#: CartPole (consensus_cartpole): frames per agent, replay size and batch
+MAX_FRAMES = 100_000_000
+MAX_CARTPOLE_BATCH = 65_536
+
+
+@dataclass
+class PretrainSimEnvConfig(SimEnvConfig):
+    """``env`` (pretrain_sim): a SimUR5Env on one object set."""
+
+    object_set: str = option(R, choices=PRETRAIN_SIM_OBJECT_SETS)
+
+
+@dataclass
+class TrainConfig:
+    """``train`` (pretrain_sim): when the one-agent pre-training stops and checkpoints."""
+
+    max_steps: int = steps_option(R)
+    success_target: float = option(R, **_FRACTION)
+    success_window: int = steps_option(R)
+    checkpoint_every: int = steps_option(R)
+
+
+@dataclass
+class PretrainSimLoggerConfig:
+    """``logger`` (pretrain_sim)."""
+
+    backend: str = option(R, choices=("csv", "tensorboard"))
+
+
+@dataclass
+class PretrainSimConfig:
+    """``recipes/config/pretrain_sim/config.yaml``: one sim agent pre-trained to a target."""
+
+    seed: int = seed_option(R)
+    device: str = option(R)
+    num_threads: int = option(R, range=(1, MAX_THREADS))
+    run_dir: str | None = option(R)
+    resume: bool = option(R)
+    overwrite: bool = option(R)
+    resume_allow_changes: list[str] = option(R)
+    env: PretrainSimEnvConfig = _section(PretrainSimEnvConfig,
+                                         target="csar_torchrl.envs.SimUR5Env")
+    net: NetConfig = _section(NetConfig, target="csar_torchrl.modules.SuctionNet")
+    agent: AgentConfig = _section(AgentConfig, target="self")
+    train: TrainConfig = _section(TrainConfig)
+    logger: PretrainSimLoggerConfig = _section(PretrainSimLoggerConfig)
+
+
+@dataclass
+class NovelObjectsConfig:
+    """``recipes/config/novel_objects/config.yaml``: greedy picks of trained runs per set."""
+
+    seeds: list[int] = option(R, items={"range": (0, SEED_MAX),
+                                        "doc": "numpy's 32-bit seed range"}, length=(1, None))
+    csar_preset: str = option(R)
+    csar_overrides: list[str] = option(R)
+    out_dir: str = option(R)
+    train_run: str | None = option(R)
+    object_sets: list[str] = option(R, length=(1, None))
+    object_set_key: str = option(R)
+    eval_env: str = option(R, choices=("real", "sim", "auto"))
+    num_picks: int = option(R, range=(1, MAX_EVAL_PICKS))
+    num_threads: int = option(R, range=(1, MAX_THREADS))
+
+
+def _frames(lo: int = 1) -> Any:
+    return option(R, range=(lo, MAX_FRAMES))
+
+
+def _same_as(schema: type, name: str) -> Any:
+    """A field with the metadata of ``schema``'s field ``name`` (one rule for both)."""
+    (f,) = [f for f in fields(schema) if f.name == name]
+    return field(default=R, metadata=f.metadata)
+
+
+@dataclass
+class CartpoleCollectorConfig:
+    """``collector`` (consensus_cartpole), frames per agent."""
+
+    frames_per_batch: int = _frames()
+    total_frames: int = _frames()
+    init_random_frames: int = _frames(0)
+    eps_start: float = option(R, range=(0, 1))
+    eps_end: float = option(R, range=(0, 1))
+    annealing_frames: int = _frames()
+
+
+@dataclass
+class CartpoleLossConfig:
+    """``loss`` (consensus_cartpole): TorchRL's DQN loss and its hard update."""
+
+    gamma: float = option(R, range=(0, 1))
+    hard_update_freq: int = _frames()
+    num_updates: int = option(R, range=(1, 1_000))
+
+
+@dataclass
+class CartpoleConsensusConfig:
+    """``consensus`` (consensus_cartpole): the CSAR recipe's order, period and rounds."""
+
+    enabled: bool = option(R)
+    topology: str = option(R, choices=("complete", "ring", "star", "line"))
+    order: str = _same_as(ConsensusConfig, "order")
+    every: int = _same_as(ConsensusConfig, "every")
+    steps: int = _same_as(ConsensusConfig, "steps")
+
+
+@dataclass
+class CartpoleConfig:
+    """``recipes/config/consensus_cartpole/config.yaml``: M TorchRL DQN agents on CartPole."""
+
+    @dataclass
+    class Env:
+        env_name: str = option(R)
+
+    @dataclass
+    class Agents:
+        num_agents: int = option(R, range=(1, MAX_NUM_SIM))
+
+    @dataclass
+    class Model:
+        num_cells: list[int] = option(R, items={"range": (1, 4096)})
+
+    @dataclass
+    class Buffer:
+        buffer_size: int = _frames()
+        batch_size: int = option(R, range=(1, MAX_CARTPOLE_BATCH))
+
+    @dataclass
+    class Optim:
+        lr: float = option(R, range=(0, None), lo_open=True)
+
+    @dataclass
+    class Logger:
+        log_interval: int = _frames()
+
+    @dataclass
+    class Eval:
+        num_episodes: int = option(R, range=(1, 10_000))
+
+    seed: int = seed_option(R)
+    env: Env = _section(Env)
+    agents: Agents = _section(Agents)
+    model: Model = _section(Model)
+    collector: CartpoleCollectorConfig = _section(CartpoleCollectorConfig)
+    buffer: Buffer = _section(Buffer)
+    optim: Optim = _section(Optim)
+    loss: CartpoleLossConfig = _section(CartpoleLossConfig)
+    consensus: CartpoleConsensusConfig = _section(CartpoleConsensusConfig)
+    logger: Logger = _section(Logger)
+    eval: Eval = _section(Eval)

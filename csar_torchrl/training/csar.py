@@ -126,7 +126,6 @@ class CSARLoop:
         if mixer is None:
             MixSchedule(mix_every)
             ConsensusHook.check_order(order)
-        self.order = order
         self.iteration = 0
         self._obs: list[TensorDictBase | None] = [None] * len(self.envs)
         self._pool = ThreadPoolExecutor(len(self.envs)) if parallel_envs and len(envs) > 1 else None
@@ -202,7 +201,7 @@ class CSARLoop:
         if hook is not None:
             hook.before_step()  # CTA: psi <- W psi; the step then applies -alpha Gamma_t
         # with ATC the target update waits for the mix, so targets copy psi_{t+1} in both orders
-        late_target = mix and self.order == "atc"
+        late_target = mix and hook.order == "atc"
         for agent in self.agents:
             if late_target:
                 agent.optimizer_step(update_target=False)
