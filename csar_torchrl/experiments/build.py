@@ -12,13 +12,13 @@ the pre-training included) and each rank of
 report it with :func:`run_summary`, so both summaries have the same keys.
 
 Determinism and resume. A PyBullet world cannot be saved, so at step 0 and at every checkpoint
-boundary (``checkpoint.every`` steps) every env is rebuilt (``checkpoint.reset_envs: rebuild``;
+boundary (``checkpoint.every`` steps) every env is rebuilt (``checkpoint.env_resync: rebuild``;
 ``reseed`` only calls ``set_seed``) with a seed derived from ``(seed, robot, step)`` and reset;
 then the RNG states are captured and the checkpoint is written. An uninterrupted run does
 exactly the same resets, so a run killed at any point and resumed from its last checkpoint
 replays the same steps and ends with the same metrics. The checkpoint period is therefore part
 of the experiment (it is in the pre-training cache key). On a physical robot use
-``checkpoint.reset_envs: none`` (no scene resets at checkpoints; resume is then approximate).
+``checkpoint.env_resync: never`` (no scene resets at checkpoints; resume is then approximate).
 """
 
 from __future__ import annotations
@@ -42,11 +42,12 @@ from csar_torchrl.experiments.callbacks import instantiate_callbacks
 from csar_torchrl.experiments.run_checkpoint import RunCheckpointer
 from csar_torchrl.experiments.run_logger import logger_from_config
 from csar_torchrl.training.agent import PixelDQNAgent
+from csar_torchrl.training.agent_config import AgentConfig
 from csar_torchrl.training.csar import CSARLoop, derive_seed
 from csar_torchrl.training.metrics import SuccessTracker
 from csar_torchrl.training.pretrained import load_pretrained
 from csar_torchrl.training.runner import (
-    RESET_MODES,
+    ENV_RESYNC_MODES,
     Disagreement,
     Runner,
     RunResult,
@@ -106,9 +107,8 @@ def build_envs(cfg: DictConfig, names: Sequence[str], *, seeds: Sequence[int] | 
 
 def build_agents(cfg: DictConfig, action_spec, num: int, *, agent_overrides=None) -> list:
     """``num`` PixelDQNAgents, each with its own net (``cfg.net``), target, replay, optimizer."""
-    kwargs = dict(plain(cfg.agent))
-    kwargs.update(dict(agent_overrides or {}))
-    return [PixelDQNAgent(instantiate(cfg.net), action_spec=action_spec, **kwargs)
+    config = AgentConfig(**{**plain(cfg.agent), **dict(agent_overrides or {})})
+    return [PixelDQNAgent(instantiate(cfg.net), action_spec=action_spec, config=config)
             for _ in range(num)]
 
 
@@ -209,9 +209,10 @@ def build_run(
             ``checkpoint_state()`` has its entries saved in every checkpoint), then the ops of
             ``cfg.callbacks`` (instantiated with ``log``, ``names`` and ``callback_kwargs``).
     """
-    reset_envs = str(cfg.checkpoint.get("reset_envs", "rebuild"))
-    if reset_envs not in RESET_MODES:
-        raise ValueError(f"checkpoint.reset_envs must be one of {RESET_MODES}, got {reset_envs!r}.")
+    env_resync = str(cfg.checkpoint.get("env_resync", "rebuild"))
+    if env_resync not in ENV_RESYNC_MODES:  # before any env is built (Runner checks it too)
+        raise ValueError(f"checkpoint.env_resync must be one of {ENV_RESYNC_MODES}, got "
+                         f"{env_resync!r}.")
     names, agent_of_env = list(names), list(agent_of_env)
     seed_everything(seed)
     start = checkpointer.path_step(resume_from) if resume_from is not None else 0
@@ -238,7 +239,7 @@ def build_run(
     state = checkpointer.load(agents, resume_from) if start > 0 else {}
     runner = Runner(loop, agents=agents, tracker=tracker, checkpointer=checkpointer, logger=None,
                     total_steps=total_steps, every=int(cfg.checkpoint.every),
-                    reset_envs=reset_envs, seed=seed, mixer=mix,
+                    env_resync=env_resync, seed=seed,
                     extra_state=lambda: _ops_state(runner), on_checkpoint=on_checkpoint)
     rng = runner.restore(state) if start > 0 else None
     runner.logger = logger_from_config(log_dir, cfg.logger, hparams=hparams,

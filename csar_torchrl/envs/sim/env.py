@@ -60,7 +60,7 @@ class SimUR5Env(SuctionPickEnv):
         reward_map: also emit ``"reward_map"`` float32 ``[H, W]``: the reward a pick at each
             cell would earn in the observed scene, from the sim's ground truth
             (:meth:`~csar_torchrl.envs.sim.PyBulletBackend.reward_map`). Privileged: for a
-            dense loss (``PixelDQNAgent(dense_reward_weight=...)``), never a policy input.
+            dense loss (``AgentConfig(dense_reward_weight=...)``), never a policy input.
         seed: initial seed of the scene generator.
         device: torch device of the tensors.
         batch_size, run_type_checks, allow_done_after_reset: ``EnvBase`` options (see
