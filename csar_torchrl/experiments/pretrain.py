@@ -27,7 +27,7 @@ from csar_torchrl.experiments.frozen_eval import make_eval_env
 from csar_torchrl.experiments.run_dir import has_checkpoint, prepare_run_dir
 from csar_torchrl.experiments.single_run import level_path, train
 from csar_torchrl.modules import resolve_precision
-from csar_torchrl.training.agent import PixelDQNAgent
+from csar_torchrl.training.agent_config import AgentConfig
 from csar_torchrl.training.checkpoint import load_checkpoint
 from csar_torchrl.training.evaluate import evaluate_policy
 
@@ -65,8 +65,8 @@ def pretrain_spec(cfg: DictConfig) -> dict[str, Any]:
     ``env_sim`` (``env.sim`` with ``pretrain.env_sim``), ``net`` (with ``pretrain.net``) and
     ``agent`` (with ``pretrain.agent``; ``precision`` resolved) over their constructors'
     defaults; ``pretrain`` (its seed and level measurement); the level's ``window`` and the
-    ``checkpoint`` period and reset mode (the env resets at checkpoints are part of the
-    trajectory).
+    ``checkpoint`` period and env resync mode (``checkpoint.env_resync``: the env resyncs at
+    checkpoints are part of the trajectory).
     """
     pre = _pretraining_config(cfg)
     env = plain(pre.env.sim)
@@ -78,11 +78,11 @@ def pretrain_spec(cfg: DictConfig) -> dict[str, Any]:
         "version": PRETRAIN_KEY_VERSION,
         "env_sim": _with_defaults(env, env.get("_target_"), skip=("seed",)),
         "net": _with_defaults(net, net.get("_target_")),
-        "agent": _with_defaults(agent, PixelDQNAgent),
+        "agent": _with_defaults(agent, AgentConfig),
         "pretrain": {k: v for k, v in plain(pre.pretrain).items() if k not in _NOT_IN_KEY},
         "window": int(pre.metrics.window),
         "checkpoint": {"every": int(pre.checkpoint.every),
-                       "reset_envs": str(pre.checkpoint.get("reset_envs", "rebuild"))},
+                       "env_resync": str(pre.checkpoint.get("env_resync", "rebuild"))},
     }
 
 

@@ -6,6 +6,7 @@ Nothing here reads run folders or recipe configs; that is the application,
 """
 
 from csar_torchrl.training.agent import PixelDQNAgent
+from csar_torchrl.training.agent_config import AgentConfig
 from csar_torchrl.training.checkpoint import (
     CheckpointError,
     capture_rng_state,
@@ -32,6 +33,7 @@ from csar_torchrl.training.topology import make_topology
 
 __all__ = [
     "PixelDQNAgent",
+    "AgentConfig",
     "CheckpointError",
     "save_checkpoint",
     "load_checkpoint",

@@ -41,7 +41,7 @@ def test_the_same_config_gives_the_same_key():
     {"pretrain": {"window": 50}},
     {"metrics": {"window": 30}},
     {"checkpoint": {"every": 7}},
-    {"checkpoint": {"reset_envs": "reseed"}},
+    {"checkpoint": {"env_resync": "reseed"}},
 ])
 def test_any_changed_field_gives_another_key(change):
     assert pretrain_key(OmegaConf.merge(_cfg(), change)) != pretrain_key(_cfg())
