@@ -30,7 +30,8 @@ from pathlib import Path
 import torch
 import yaml
 
-from csar_torchrl.experiments.paired_stats import paired_contrast
+from csar_torchrl.experiments.paired_stats import paired_contrasts
+from csar_torchrl.experiments.studies import load_runs
 
 
 def tensor_digest(obj) -> str:
@@ -52,26 +53,18 @@ def tensor_digest(obj) -> str:
     return h.hexdigest()
 
 
-def find_runs(root: Path, *, strategy: str, num_sim: int) -> dict[tuple[float, int], Path]:
-    """``{(pretrain.level, seed): run folder}`` of the finished runs under ``root``."""
+def runs_by_level(root: Path, *, strategy: str, num_sim: int) -> dict[tuple[float, int], dict]:
+    """``{(pretrain.level, seed): run}`` of the finished runs in the sweep folders under ``root``
+    (each run as :func:`~csar_torchrl.experiments.studies.study_report` groups it)."""
     runs = {}
-    for cfg_file in sorted(root.glob("*/*/config.yaml")):
-        run = cfg_file.parent
-        if not (run / "frozen_eval.json").is_file() or not (run / "final.pt").is_file():
+    for run in load_runs(sorted(d for d in root.iterdir() if d.is_dir())):
+        c = run["config"]
+        if (run["summary"] is None or run["frozen"] is None or c.get("strategy") != strategy
+                or int(c.get("num_sim", -1)) != num_sim):
             continue
-        cfg = yaml.safe_load(cfg_file.read_text())
-        if cfg.get("strategy") != strategy or int(cfg.get("num_sim", -1)) != num_sim:
-            continue
-        runs.setdefault((float(cfg["pretrain"]["level"]), int(cfg["seed"])), run)
+        entry = {**run["summary"], "run_dir": run["run_dir"], "frozen": run["frozen"]}
+        runs.setdefault((float(c["pretrain.level"]), int(c["seed"])), entry)
     return runs
-
-
-def values(run: Path) -> dict[str, float | None]:
-    fz = json.loads((run / "frozen_eval.json").read_text())
-    steps = fz["steps_to_threshold"]["real"]["real/cubes"]
-    return {"frozen_steps_to_threshold": 270.0 if steps is None else float(steps),
-            "frozen_auc": fz["auc"]["real"]["real/cubes"],
-            "frozen_final_success": fz["final"]["real"].get("real/novel")}
 
 
 def main(argv=None) -> int:
@@ -100,15 +93,16 @@ def main(argv=None) -> int:
                         "steps": [int(a["step"]), int(b["step"])],
                         "measured": [float(a["success_rate"]), float(b["success_rate"])]}
 
-    runs = find_runs(args.runs, strategy=args.strategy, num_sim=args.num_sim)
+    runs = runs_by_level(args.runs, strategy=args.strategy, num_sim=args.num_sim)
     checked, arm, filled = [], {}, []
     for s in args.seeds:
         lo, hi = runs.get((args.low, s)), runs.get((args.high, s))
         same_start = starts.get(s % 3, {}).get("same_network", False)
         if lo is not None and hi is not None:
-            weights = [tensor_digest(torch.load(r / "final.pt", weights_only=True))
-                       for r in (lo, hi)]
-            curves = [(r / "frozen_eval.json").read_bytes() for r in (lo, hi)]
+            folders = [Path(r["run_dir"]) for r in (lo, hi)]
+            weights = [tensor_digest(torch.load(f / "final.pt", weights_only=True))
+                       for f in folders]
+            curves = [(f / "frozen_eval.json").read_bytes() for f in folders]
             same = weights[0] == weights[1] and curves[0] == curves[1]
             checked.append({"seed": s, "same_start": same_start, "identical_run": same})
         if hi is not None:
@@ -116,15 +110,15 @@ def main(argv=None) -> int:
         elif lo is not None and same_start:
             arm[s] = lo
             filled.append(s)
-    ref = {s: runs[(args.reference, s)] for s in args.seeds if (args.reference, s) in runs}
-    contrasts = {}
-    for metric in ("frozen_steps_to_threshold", "frozen_auc", "frozen_final_success"):
-        a = [values(ref[s])[metric] if s in ref else None for s in args.seeds]
-        b = [values(arm[s])[metric] if s in arm else None for s in args.seeds]
-        contrasts[metric] = paired_contrast(a, b)
+    ref = [runs[(args.reference, s)] for s in args.seeds if (args.reference, s) in runs]
+    (row,) = paired_contrasts({"reference": ref, "high": [{**r, "seed": s} for s, r in
+                                                          sorted(arm.items())]},
+                              reference="reference")
+    contrasts = {m: row[m] for m in ("frozen_steps_to_threshold", "frozen_auc",
+                                     "frozen_final_success")}
     out = {"low": args.low, "high": args.high, "reference": args.reference,
            "starts_by_pretrain_seed": starts, "run_identity_checks": checked,
-           "high_arm": {str(s): str(r) for s, r in sorted(arm.items())},
+           "high_arm": {str(s): r["run_dir"] for s, r in sorted(arm.items())},
            "filled_from_low": filled, "contrasts_high_minus_reference": contrasts,
            "command": "python benchmarks/level_identity.py " + " ".join(argv or sys.argv[1:])}
     args.out.parent.mkdir(parents=True, exist_ok=True)
